@@ -1,4 +1,5 @@
-"""The fast CPU inference path of the MobileNetV2 feature extractor.
+"""The fast CPU inference path of the backbone feature extractor (MobileNetV2 or
+EfficientNet-Lite0, see ``models.weights.ARCHS``).
 
 ``Backbone`` turns uint8 RGB frames into float32 (N, 1280) feature vectors:
 
@@ -9,7 +10,7 @@
    normalisation its weights were trained with is applied (ImageNet mean/std for imported
    torchvision weights; none for the project's own pretrained backbone). Output: float32
    NCHW, C-contiguous.
-2. **backbone** — MobileNetV2 ``features`` + global average pooling, run by one of two
+2. **backbone** — the network's feature map + global average pooling, run by one of two
    runtimes:
 
    - ``"onnx"``: the PyTorch module exported to ONNX once per checkpoint and input size
@@ -49,8 +50,9 @@ from torch import nn
 
 from core.atomic import write_bytes_atomic
 from core.errors import UserError
-from models.mobilenetv2 import FEATURE_DIM, MobileNetV2, PooledFeatures
-from models.weights import DEFAULT_CHECKPOINT, BackboneCheckpoint, load_checkpoint
+from models.efficientnet_lite import EfficientNetLite0
+from models.mobilenetv2 import FEATURE_DIM, PooledFeatures
+from models.weights import DEFAULT_CHECKPOINT, BackboneCheckpoint, BackboneNet, load_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -111,9 +113,12 @@ def fuse_conv_bn(net: nn.Module) -> nn.Module:
 class _TorchRunner:
     name = "torch"
 
-    def __init__(self, net: MobileNetV2, threads: int) -> None:
+    def __init__(self, net: BackboneNet, threads: int) -> None:
         self.threads = threads
-        fused = fuse_conv_bn(PooledFeatures(net).eval())
+        if isinstance(net, EfficientNetLite0):
+            fused: nn.Module = PooledFeatures(net.eval().fuse_bn_())
+        else:
+            fused = fuse_conv_bn(PooledFeatures(net).eval())
         self.module = fused.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
@@ -153,7 +158,7 @@ class _OnnxRunner:
         return out
 
 
-def export_onnx(net: MobileNetV2, input_size: int) -> bytes:
+def export_onnx(net: BackboneNet, input_size: int) -> bytes:
     """The pooled-feature network as an ONNX graph (dynamic batch, fixed H = W)."""
     import io
 
@@ -184,7 +189,7 @@ def _onnx_available() -> bool:
 
 
 class Backbone:
-    """MobileNetV2 feature extractor for uint8 RGB frames; see the module docstring."""
+    """Backbone feature extractor for uint8 RGB frames; see the module docstring."""
 
     def __init__(
         self,
@@ -212,7 +217,7 @@ class Backbone:
         # x/255 then (x - mean)/std, as one multiply-add per channel.
         self._scale = (1.0 / (255.0 * std)).reshape(1, 3, 1, 1).astype(np.float32)
         self._offset = (-mean / std).reshape(1, 3, 1, 1).astype(np.float32)
-        self._net: MobileNetV2 | None = None
+        self._net: BackboneNet | None = None
         chosen = runtime
         if runtime == "auto":
             chosen = "onnx" if _onnx_available() else "torch"
@@ -289,7 +294,7 @@ class Backbone:
         return self.checkpoint.normalize
 
     @property
-    def module(self) -> MobileNetV2:
+    def module(self) -> BackboneNet:
         """The plain float32 PyTorch network (reference for the fast path; built on first use)."""
         if self._net is None:
             self._net = self.checkpoint.model()
@@ -298,6 +303,7 @@ class Backbone:
     def describe(self) -> dict[str, Any]:
         return {
             "id": self.id,
+            "arch": self.checkpoint.arch,
             "runtime": self.runtime,
             "input_size": self.input_size,
             "threads": self.threads,

@@ -22,6 +22,8 @@ the classifier's weight and bias) and the network 3,504,872 parameters with 1000
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import torch
 from torch import nn
 
@@ -135,10 +137,16 @@ class MobileNetV2(nn.Module):
         return out
 
 
-class PooledFeatures(nn.Module):
-    """Wraps a MobileNetV2 so ``forward`` returns the pooled 1280-d features (for export)."""
+class FeatureNet(Protocol):
+    """A backbone network with a pooled-feature method (MobileNetV2, EfficientNet-Lite0)."""
 
-    def __init__(self, net: MobileNetV2) -> None:
+    def pooled_features(self, x: torch.Tensor) -> torch.Tensor: ...
+
+
+class PooledFeatures(nn.Module):
+    """Wraps a backbone so ``forward`` returns the pooled 1280-d features (for export)."""
+
+    def __init__(self, net: FeatureNet) -> None:
         super().__init__()
         self.net = net
 
