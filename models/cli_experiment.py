@@ -29,6 +29,7 @@ def register(subparsers: Any) -> None:
             "examples:\n"
             "  grasp experiment --preset tiny --out runs/tiny --backbone random\n"
             "  grasp experiment --preset quick --out runs/quick --seed 1 --workers 2\n"
+            "  grasp experiment --preset quick --out runs/quick3 --seeds 0,1,2   # mean ± sd\n"
             "  grasp experiment --preset paper --out runs/paper \\\n"
             "      --backbone models/checkpoints/backbone.pt\n"
         ),
@@ -41,6 +42,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, training and MC masks")
+    p.add_argument(
+        "--seeds",
+        default=None,
+        help="run once per seed (training and MC-mask seeds, e.g. 0,1,2; the dataset is "
+        "rendered once with the first) into OUT/seed-N, then write the mean ± sd report "
+        "into OUT",
+    )
     p.add_argument(
         "--backbone",
         default=None,
@@ -78,6 +86,8 @@ def _run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a folder")
     command = "grasp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ""
+    if args.seeds is not None:
+        return _run_seeds(args, out, command)
     metrics = run_experiment(
         EXPERIMENT_PRESETS[args.preset],
         out,
@@ -97,5 +107,39 @@ def _run(args: argparse.Namespace) -> int:
         print(f"accuracy {ds:6s} {row}")
     for c in check_claims(metrics):
         print(f"[{'PASS' if c.passed else 'FAIL'}] {c.name}")
+    print(f"report: {out / 'report.html'}")
+    return 0
+
+
+def _run_seeds(args: argparse.Namespace, out: Path, command: str) -> int:
+    from models.experiment import EXPERIMENT_PRESETS, run_experiment
+    from models.seeds import parse_seeds, summarize_seeds
+
+    seeds = parse_seeds(args.seeds)
+    dataset = args.dataset if args.dataset is not None else out / "dataset"
+    per_seed = {}
+    for s in seeds:
+        per_seed[s] = run_experiment(
+            EXPERIMENT_PRESETS[args.preset],
+            out / f"seed-{s}",
+            seed=s,
+            data_seed=seeds[0],
+            backbone=args.backbone,
+            dataset=dataset,
+            progress=not args.no_progress,
+            command=command,
+            workers=args.workers,
+        )
+    summary = summarize_seeds(out, per_seed)
+    for ds, per in summary["mean"].get("accuracy", {}).items():
+        sd = summary["sd"]["accuracy"][ds]
+        row = "  ".join(f"{m} {100 * v:6.2f}±{100 * sd[m]:.2f}" for m, v in per.items())
+        print(f"accuracy {ds:6s} {row}")
+    for c in summary["claims"]:
+        print(
+            f"[{'PASS' if c['passed'] else 'FAIL'}] {c['name']} "
+            f"(held in {c['seeds_held']}/{c['seeds']} seeds; margin "
+            f"{c['margin_mean']:+.4f} ± {c['margin_sd']:.4f})"
+        )
     print(f"report: {out / 'report.html'}")
     return 0

@@ -196,6 +196,7 @@ def compute_metrics(
         "decision": {},
         "confidence_by_group": {},
         "uncertainty_by_group": {},
+        "uncertainty_by_artifact": {},
     }
     for ds, per_model in results.items():
         if ds not in labels_by_set:
@@ -250,6 +251,7 @@ def compute_metrics(
                 unc_g[measure][group] = group_summary(getattr(got, measure)[mask])
         metrics["confidence_by_group"][model] = conf_g
         metrics["uncertainty_by_group"][model] = unc_g
+    metrics["uncertainty_by_artifact"] = uncertainty_by_artifact(results, labels_by_set)
     if extra_sensing:
         lab = labels_by_set["GrTj"]
         target = np.asarray(lab["target"], dtype=np.int64)
@@ -263,6 +265,47 @@ def compute_metrics(
             }
         metrics["extra_sensing"] = {"GrTj": block}
     return metrics
+
+
+#: The Noisy set's artifact kinds, in report order (``none``: a clean frame of that set).
+ARTIFACT_ORDER = ("none", "occlusion", "blur", "illumination", "irrelevant")
+
+
+def uncertainty_by_artifact(
+    results: Mapping[str, Mapping[str, FrameResults]],
+    labels_by_set: Mapping[str, Mapping[str, Any]],
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Mean uncertainties per artifact kind: ``{model: {row: {measure: mean, "n": n}}}``.
+
+    Rows: ``Clean evident`` (the evident frames of Clean, no artifact), then each artifact
+    kind of the Noisy set (all its frames carrying that artifact, any segment) and the Noisy
+    set's frames without one. Needs the ``artifact`` label column; empty without it.
+    """
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    noisy_lab = labels_by_set.get("Noisy")
+    if noisy_lab is None or "artifact" not in noisy_lab or "Noisy" not in results:
+        return out
+    art = np.asarray(noisy_lab["artifact"]).astype(str)
+    clean_lab = labels_by_set.get("Clean")
+    for model, fr in results["Noisy"].items():
+        rows: dict[str, dict[str, Any]] = {}
+        clean = (results.get("Clean") or {}).get(model)
+        if clean is not None and clean_lab is not None:
+            ev = np.asarray(clean_lab["evident"], dtype=bool)
+            rows["Clean evident"] = _measure_means(clean, ev)
+        for kind in ARTIFACT_ORDER:
+            mask = art == kind
+            if mask.any():
+                rows[f"Noisy {kind}"] = _measure_means(fr, mask)
+        out[model] = rows
+    return {m: out[m] for m in MODELS if m in out}
+
+
+def _measure_means(fr: FrameResults, mask: NDArray[np.bool_]) -> dict[str, Any]:
+    row: dict[str, Any] = {"n": int(mask.sum())}
+    for measure in UNCERTAINTY_MEASURES:
+        row[measure] = float(np.mean(getattr(fr, measure)[mask]))
+    return row
 
 
 def make_figures(
@@ -511,8 +554,11 @@ def run_experiment(
     progress: bool = True,
     command: str = "",
     workers: int = 1,
+    data_seed: int | None = None,
 ) -> dict[str, Any]:
     """dataset → features → train → calibrate → evaluate → metrics.json, figures, report.
+
+    ``seed`` seeds training and the MC masks; ``data_seed`` (default: ``seed``) the dataset.
 
     ``out`` receives ``dataset/`` (unless ``dataset`` points elsewhere), ``runs/`` (one
     run folder per regime and model), ``results/`` (per-frame results per test set),
@@ -538,7 +584,14 @@ def run_experiment(
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise UserError(f"{out} exists and is not a folder; choose another --out")
-    settings = {"preset": preset.to_dict(), "seed": int(seed), "backbone": backbone or "default"}
+    data_seed = int(seed if data_seed is None else data_seed)
+    settings: dict[str, Any] = {
+        "preset": preset.to_dict(),
+        "seed": int(seed),
+        "backbone": backbone or "default",
+    }
+    if data_seed != seed:  # older runs (one seed for both) keep their settings
+        settings["data_seed"] = data_seed
     settings_path = out / "experiment.json"
     if settings_path.is_file():
         import json
@@ -583,7 +636,7 @@ def run_experiment(
     generate(
         data_root,
         ds_preset,
-        seed=seed,
+        seed=data_seed,
         splits=list(NEEDED_SPLITS),
         progress=progress,
         workers=workers,
@@ -667,12 +720,13 @@ def run_experiment(
     for name, split in SET_SPLITS.items():
         lab = load_split(data_root, split).labels
         labels_by_set[name] = {
-            k: lab[k] for k in ("trial", "target", "evident", "segment", "distance")
+            k: lab[k] for k in ("trial", "target", "evident", "segment", "distance", "artifact")
         }
     orientation = [o.grasp_angle_deg for o in scene.DEFINED_TARGETS]
     run_info = {
         "preset": preset.name,
         "seed": int(seed),
+        "data_seed": data_seed,
         "command": command,
         "versions": _versions(),
         "settings": preset.to_dict(),

@@ -30,10 +30,12 @@ __all__ = [
     "SCHEMA_VERSION",
     "Claim",
     "check_claims",
+    "claim_margins",
     "decision_summary",
     "group_summary",
     "jsonable",
     "render_html",
+    "render_seed_summary",
     "write_report",
 ]
 
@@ -259,6 +261,55 @@ def check_claims(metrics: Mapping[str, Any]) -> list[Claim]:
     ]
 
 
+def _nan_to(x: float, fill: float) -> float:
+    return x if math.isfinite(x) else fill
+
+
+def claim_margins(metrics: Mapping[str, Any]) -> list[tuple[str, float]]:
+    """The deciding number of each finding of :func:`check_claims` (same order): a signed
+    margin, positive when the finding holds, so that seeds can be averaged.
+
+    ECE — the smallest (baseline ECE − Bayesian ECE) over sets and pairs; decision — the
+    smallest of (Bayesian SR with NPC<2 − bar) and (bar − baseline SR with NPC<2) over sets
+    (no threshold with NPC < 2 counts as SR 0); confidence order — the smallest of
+    (Evident − each middle group) and (each middle group − Ambiguous) over both Bayesian
+    models (medians); BGRU vs BMLP — the Noisy accuracy difference.
+    """
+    nan = float("nan")
+    ece_m = nan
+    for per in (metrics.get("calibration") or {}).values():
+        e = {m: _num((per.get(m) or {}).get("ece")) for m in MODELS}
+        for b in BAYESIAN_MODELS:
+            for s in BASELINE_MODELS:
+                d = e[s] - e[b]
+                ece_m = d if not math.isfinite(ece_m) else min(ece_m, d)
+    dec_m = nan
+    for per in (metrics.get("decision") or {}).values():
+        if not all(m in per for m in MODELS):
+            continue
+        bar = HIGH_SR_FRACTION * max(_nan_to(_num(per[m].get("best_sr")), 0.0) for m in MODELS)
+        for m in MODELS:
+            low = _nan_to(_num(per[m].get("best_sr_npc_lt2")), 0.0)
+            d = low - bar if m in BAYESIAN_MODELS else bar - low
+            dec_m = d if not math.isfinite(dec_m) else min(dec_m, d)
+    conf_m = nan
+    groups = metrics.get("confidence_by_group") or {}
+    for model in BAYESIAN_MODELS:
+        g = groups.get(model) or {}
+        med = {k: _num((g.get(k) or {}).get("median")) for k in ("Evident", *MIDDLE_GROUPS)}
+        med["Ambiguous"] = _num((g.get("Ambiguous") or {}).get("median"))
+        for k in MIDDLE_GROUPS:
+            for d in (med["Evident"] - med[k], med[k] - med["Ambiguous"]):
+                conf_m = d if not math.isfinite(conf_m) else min(conf_m, d)
+    acc = (metrics.get("accuracy") or {}).get("Noisy") or {}
+    return [
+        ("min over sets of (baseline ECE − Bayesian ECE)", ece_m),
+        ("min over sets of the SR margin to the bar (NPC < 2)", dec_m),
+        ("min gap between neighbouring groups' median p̂", conf_m),
+        ("BGRU − BMLP accuracy on Noisy", _num(acc.get("BGRU")) - _num(acc.get("BMLP"))),
+    ]
+
+
 # ------------------------------------------------------------------------------ HTML
 
 _CSS = """
@@ -309,19 +360,35 @@ def _models_in(block: Mapping[str, Mapping[str, Any]]) -> list[str]:
     return [m for m in MODELS if m in seen] + sorted(seen - set(MODELS))
 
 
-def _table_accuracy(metrics: Mapping[str, Any]) -> str:
+def _pm(text: str, sd: Any, fmt: Any) -> str:
+    """``text`` followed by `` ± sd`` when a standard deviation is known."""
+    v = _num(sd)
+    return f"{text} ± {fmt(v)}" if math.isfinite(v) and text != "—" else text
+
+
+def _table_accuracy(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = None) -> str:
     acc: Mapping[str, Mapping[str, Any]] = metrics.get("accuracy") or {}
     if not acc:
         return '<p class="note">No accuracy results.</p>'
+    acc_sd: Mapping[str, Mapping[str, Any]] = (sd or {}).get("accuracy") or {}
     models = _models_in(acc)
     rows = []
     for ds, per in acc.items():
         vals = [_num(per.get(m)) for m in models]
-        rows.append((ds, [_pct(v) for v in vals], _rank_classes(vals, higher_is_better=True)))
+        cells = [
+            _pm(_pct(v), (acc_sd.get(ds) or {}).get(m), _pct) if sd else _pct(v)
+            for v, m in zip(vals, models, strict=True)
+        ]
+        rows.append((ds, cells, _rank_classes(vals, higher_is_better=True)))
     return _table(["Test set", *models], rows)
 
 
-def _table_ece(block: Mapping[str, Mapping[str, Any]], *, row_prefix: str = "") -> str:
+def _table_ece(
+    block: Mapping[str, Mapping[str, Any]],
+    *,
+    row_prefix: str = "",
+    sd: Mapping[str, Mapping[str, Any]] | None = None,
+) -> str:
     """Rows ECE/MCE × model, columns test sets; lowest per column highlighted."""
     if not block:
         return '<p class="note">No results.</p>'
@@ -330,6 +397,10 @@ def _table_ece(block: Mapping[str, Mapping[str, Any]], *, row_prefix: str = "") 
     rows = []
     for metric in ("ece", "mce"):
         grid = [[_num((block[ds].get(m) or {}).get(metric)) for ds in sets] for m in models]
+        sds = [
+            [((sd or {}).get(ds) or {}).get(m, {}).get(metric) if sd else None for ds in sets]
+            for m in models
+        ]
         classes_by_col = [
             _rank_classes([grid[i][j] for i in range(len(models))], higher_is_better=False)
             for j in range(len(sets))
@@ -338,7 +409,7 @@ def _table_ece(block: Mapping[str, Mapping[str, Any]], *, row_prefix: str = "") 
             rows.append(
                 (
                     f"{row_prefix}{metric.upper()} {m}",
-                    [_fmt(v) for v in grid[i]],
+                    [_pm(_fmt(v), e, _fmt) for v, e in zip(grid[i], sds[i], strict=True)],
                     [classes_by_col[j][i] for j in range(len(sets))],
                 )
             )
@@ -421,21 +492,99 @@ def _figure_html(name: str, png: bytes) -> str:
     )
 
 
-def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None = None) -> str:
-    """The whole report as one HTML string (figures given as PNG bytes by name)."""
-    run = metrics.get("run") or {}
-    claims = check_claims(metrics)
-    n_bins = run.get("n_bins", 10)
-    out: list[str] = [
+def _table_artifacts(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = None) -> str:
+    block: Mapping[str, Mapping[str, Any]] = metrics.get("uncertainty_by_artifact") or {}
+    block_sd: Mapping[str, Any] = (sd or {}).get("uncertainty_by_artifact") or {}
+    models = [m for m in BAYESIAN_MODELS if m in block]
+    if not models:
+        return '<p class="note">No per-artifact results.</p>'
+    rows = []
+    for m in models:
+        for row, vals in block[m].items():
+            cells = []
+            for measure in ("entropy", "mutual_info", "data_uncertainty"):
+                e = ((block_sd.get(m) or {}).get(row) or {}).get(measure) if sd else None
+                cells.append(_pm(_fmt(vals.get(measure)), e, _fmt))
+            cells.append(str(int(_nan_to(_num(vals.get("n")), 0))))
+            rows.append((f"{m} — {row}", cells, [""] * 4))
+    return _table(["", "entropy (nats)", "MI (nats)", "data unc. σ²", "frames"], rows)
+
+
+def _table_claims(claims: Sequence[Mapping[str, Any]]) -> str:
+    """One row per finding: PASS/FAIL, the deciding margin, evidence folded away."""
+    out = [
+        "<table><tr><th class='label'>Finding</th><th>Result</th><th>Seeds</th>"
+        "<th class='label'>Deciding number (&gt; 0 holds)</th><th class='label'>Evidence</th></tr>"
+    ]
+    for c in claims:
+        cls, word = ("pass", "PASS") if c["passed"] else ("fail", "FAIL")
+        seeds = f"{c['seeds_held']}/{c['seeds']}" if "seeds" in c else "1 run"
+        m, e = _num(c.get("margin_mean")), _num(c.get("margin_sd"))
+        num = "—" if not math.isfinite(m) else f"{m:+.4f}" + (f" ± {e:.4f}" if "seeds" in c else "")
+        out.append(
+            f"<tr><td class='label'>{html.escape(str(c['name']))}</td><td class='{cls}'>{word}</td>"
+            f"<td>{seeds}</td><td class='label'>{html.escape(num)}<br><span class='note'>"
+            f"{html.escape(str(c.get('margin_name', '')))}</span></td>"
+            f"<td class='label'><details><summary>numbers</summary>"
+            f"{html.escape(str(c.get('evidence', '')))}</details></td></tr>"
+        )
+    out.append("</table>")
+    return "".join(out)
+
+
+def _single_run_claims(metrics: Mapping[str, Any]) -> list[dict[str, Any]]:
+    margins = claim_margins(metrics)
+    return [
+        {
+            "name": c.name,
+            "passed": c.passed,
+            "evidence": c.evidence,
+            "margin_name": name,
+            "margin_mean": value,
+        }
+        for c, (name, value) in zip(check_claims(metrics), margins, strict=True)
+    ]
+
+
+def _head(title: str) -> list[str]:
+    return [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
-        "<title>Grasp Console — evaluation report</title>",
+        f"<title>{html.escape(title)}</title>",
         f"<style>{_CSS}</style></head><body>",
-        "<h1>Grasp Console — evaluation report</h1>",
+        f"<h1>{html.escape(title)}</h1>",
         "<p class='note'>Reproduction of the evaluation in Zhong et al. (2020), Section IV, "
         "on the MuJoCo simulator. Everything below is computed from <code>metrics.json</code> "
         "beside this file.</p>",
-        "<h2>Run</h2><pre>" + html.escape(_run_text(run)) + "</pre>",
     ]
+
+
+def _tables_i_ii(
+    metrics: Mapping[str, Any], sd: Mapping[str, Any] | None, n_bins: Any
+) -> list[str]:
+    return [
+        "<h2>Table I — target recognition accuracy (%)</h2>",
+        "<p class='note'>Synthetic sets: evident frames only; GrTj: frames while the arm moves "
+        "toward the target. Highest per row in blue, second in green.</p>",
+        _table_accuracy(metrics, sd),
+        "<h2>Table II — ECE and MCE</h2>",
+        f"<p class='note'>Equal-width bins, K = {html.escape(str(n_bins))}, intervals "
+        "((k−1)/K, k/K]; all frames (ambiguous and evident). BMLP/BGRU: calibration-network "
+        "probability; MLP/GRU: max softmax. Lowest per column in blue, second in green.</p>",
+        _table_ece(
+            metrics.get("calibration") or {}, sd=(sd or {}).get("calibration") if sd else None
+        ),
+    ]
+
+
+def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None = None) -> str:
+    """The whole report as one HTML string (figures given as PNG bytes by name).
+
+    Order: Tables I–II, the claims (one compact pass/fail table), data uncertainty per
+    artifact, the other tables, the figures, and last the run's settings and versions.
+    """
+    run = metrics.get("run") or {}
+    n_bins = run.get("n_bins", 10)
+    out = _head("Grasp Console — evaluation report")
     notes = metrics.get("notes") or []
     if notes:
         out.append(
@@ -443,27 +592,13 @@ def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None 
             + "".join(f"<li>{html.escape(str(n))}</li>" for n in notes)
             + "</ul>"
         )
+    out += _tables_i_ii(metrics, None, n_bins)
+    out += ["<h2>The paper's findings</h2>", _table_claims(_single_run_claims(metrics))]
     out += [
-        "<h2>Claims</h2><table><tr><th class='label'>Finding</th><th>Result</th>"
-        "<th class='label'>Evidence</th></tr>",
-    ]
-    for c in claims:
-        cls, word = ("pass", "PASS") if c.passed else ("fail", "FAIL")
-        out.append(
-            f"<tr><td class='label'>{html.escape(c.name)}</td><td class='{cls}'>{word}</td>"
-            f"<td class='label'>{html.escape(c.evidence)}</td></tr>"
-        )
-    out.append("</table>")
-    out += [
-        "<h2>Table I — target recognition accuracy (%)</h2>",
-        "<p class='note'>Synthetic sets: evident frames only; GrTj: frames while the arm moves "
-        "toward the target. Highest per row in blue, second in green.</p>",
-        _table_accuracy(metrics),
-        "<h2>Table II — ECE and MCE</h2>",
-        f"<p class='note'>Equal-width bins, K = {html.escape(str(n_bins))}, intervals "
-        "((k−1)/K, k/K]; all frames (ambiguous and evident). BMLP/BGRU: calibration-network "
-        "probability; MLP/GRU: max softmax. Lowest per column in blue, second in green.</p>",
-        _table_ece(metrics.get("calibration") or {}),
+        "<h2>Uncertainty by artifact (Noisy set)</h2>",
+        "<p class='note'>Mean over frames. Data uncertainty is the mean σ² of the aleatoric "
+        "head (logit units²); the paper (Fig. 4) has it rise on noisy frames.</p>",
+        _table_artifacts(metrics),
         "<h2>Beyond the paper — other calibrators</h2>",
         "<p class='note'>Each fitted on the same validation split as the calibration network.</p>",
     ]
@@ -482,7 +617,35 @@ def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None 
     ]
     for name, png in (figures or {}).items():
         out.append(_figure_html(name, png))
+    out.append("<h2>Run settings and versions</h2><pre>" + html.escape(_run_text(run)) + "</pre>")
     out.append("</body></html>")
+    return "\n".join(out)
+
+
+def render_seed_summary(summary: Mapping[str, Any]) -> str:
+    """The report over several seeds: Tables I–II and the claims as mean ± sd."""
+    mean, sd = summary.get("mean") or {}, summary.get("sd") or {}
+    seeds = summary.get("seeds") or []
+    out = _head(f"Grasp Console — evaluation over {len(seeds)} seeds")
+    out.append(
+        "<p class='note'>Mean ± sample standard deviation over the seeds "
+        f"{html.escape(', '.join(map(str, seeds)))} (training and MC-mask seeds; one shared "
+        "dataset). A finding passes when it holds on the seed means; <em>Seeds</em> counts the "
+        "seeds in which it held on its own.</p>"
+    )
+    out += _tables_i_ii(mean, sd, (summary.get("run") or {}).get("n_bins", 10))
+    out += ["<h2>The paper's findings</h2>", _table_claims(summary.get("claims") or [])]
+    out += ["<h2>Uncertainty by artifact (Noisy set)</h2>", _table_artifacts(mean, sd)]
+    links = "".join(
+        f"<li><a href='{html.escape(str(p))}'>{html.escape(str(p))}</a></li>"
+        for p in (summary.get("reports") or [])
+    )
+    out.append(f"<h2>Per-seed reports</h2><ul>{links}</ul>")
+    out.append(
+        "<h2>Run settings and versions</h2><pre>"
+        + html.escape(_run_text(summary.get("run") or {}))
+        + "</pre></body></html>"
+    )
     return "\n".join(out)
 
 
@@ -511,7 +674,11 @@ def write_report(
     claims = check_claims(metrics)
     doc = dict(metrics)
     doc.setdefault("schema_version", SCHEMA_VERSION)
-    doc["claims"] = [{"name": c.name, "passed": c.passed, "evidence": c.evidence} for c in claims]
+    margins = claim_margins(metrics)
+    doc["claims"] = [
+        {"name": c.name, "passed": c.passed, "evidence": c.evidence, "margin": value}
+        for c, (_, value) in zip(claims, margins, strict=True)
+    ]
     doc["figures"] = {name: Path(p).name for name, p in figs.items()}
     metrics_path = out_dir / "metrics.json"
     report_path = out_dir / "report.html"

@@ -1,0 +1,45 @@
+"""The aleatoric head carries signal: σ² is high where labels are noisy, low elsewhere.
+
+Known-answer test on synthetic 2-D data (four quadrant classes, one square whose labels are
+drawn at random), trained with the real training loop (eq. 6 loss, early stopping) and read
+out with T Monte-Carlo samples as the recognizer does.
+"""
+
+import numpy as np
+
+from models.mc import MCSampler
+from models.train import FeatureSet, TrainConfig, train_head
+from models.uncertainty import summarize
+
+
+def quadrants(n: int, seed: int) -> tuple[FeatureSet, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, size=(n, 2)).astype(np.float32)
+    y = (x[:, 0] > 0).astype(np.int64) * 2 + (x[:, 1] > 0).astype(np.int64)
+    noisy = (x[:, 0] > 0.4) & (x[:, 1] > 0.4)  # inside class 3's quadrant
+    y = np.where(noisy, rng.integers(0, 4, size=n), y)
+    trials = [np.arange(s, min(s + 50, n)) for s in range(0, n, 50)]
+    return FeatureSet(feats=x, targets=y, trials=trials, class_names=tuple("abcd")), noisy
+
+
+def data_uncertainty(head, fs: FeatureSet, T: int = 50) -> np.ndarray:
+    probs, logvar = MCSampler(head, T=T, seed=0).run_trial(fs.feats, 0)  # MLP: frames independent
+    return summarize(probs, logvar).data_uncertainty
+
+
+def test_sigma_squared_is_high_only_in_the_noisy_region() -> None:
+    train, _ = quadrants(2000, 0)
+    val, _ = quadrants(500, 1)
+    cfg = TrainConfig(model="bmlp", epochs=40, patience=10, seed=0, hidden=64)
+    head = train_head(cfg, train, val, num_classes=4, progress=False).head
+    test, noisy = quadrants(3000, 2)
+    du = data_uncertainty(head, test)
+    # Clean points of class 3's quadrant (same class, same region of the plane) as the
+    # fair comparison, and every clean point.
+    q3 = (test.feats[:, 0] > 0) & (test.feats[:, 1] > 0) & ~noisy
+    assert du[noisy].mean() > 10 * du[~noisy].mean()
+    assert du[noisy].mean() > 5 * du[q3].mean()
+    # The points with the top 10 % σ² lie mostly in the noisy square (it holds 9 % of them;
+    # measured: 86 %).
+    top = du >= np.quantile(du, 0.9)
+    assert noisy[top].mean() > 0.6
