@@ -68,15 +68,20 @@ demo: setup
 	$(BIN)/grasp demo
 
 # Retrain the shipped recognizers (models/checkpoints/{bmlp,bgru}) from scratch with the
-# shipped backbone; prints the test table of models/checkpoints/MODEL_CARD.md.
-SHIP_DATA := data/ship
+# shipped backbone (EfficientNet-Lite0, ImageNet weights) at SHIP_SIZE, on the GrTj
+# training and validation splits of the paper preset's dataset (the one
+# `grasp experiment --preset paper` renders: 224 px, seed 0); prints the test table of
+# models/checkpoints/MODEL_CARD.md.
+SHIP_DATA := data/paper
+SHIP_SIZE := 160
 SHIP_SPLITS := train,val,clean,ufbg,grtj_train,grtj_val,grtj_clean
 checkpoints: venv
-	$(BIN)/grasp sim dataset --preset paper --size 128 --seed 0 --workers 2 \
+	$(BIN)/grasp sim dataset --preset paper --seed 0 --workers 2 \
 	  --splits $(SHIP_SPLITS) --out $(SHIP_DATA)
 	for m in bmlp bgru; do \
 	  $(BIN)/grasp train --model $$m --data $(SHIP_DATA) --train-split grtj_train \
-	    --val-split grtj_val --seed 0 --out models/checkpoints/$$m --overwrite && \
+	    --val-split grtj_val --seed 0 --input-size $(SHIP_SIZE) \
+	    --out models/checkpoints/$$m --overwrite && \
 	  $(BIN)/grasp calibrate --run models/checkpoints/$$m --data $(SHIP_DATA) --split grtj_val && \
 	  $(BIN)/grasp evaluate --run models/checkpoints/$$m --data $(SHIP_DATA) \
 	    --splits grtj_clean,clean,ufbg || exit 1; \

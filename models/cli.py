@@ -102,6 +102,8 @@ def _train(args: argparse.Namespace) -> int:
     if val.evident is not None and (val.evident & defined).any():
         sel = val.evident & defined
         mc["val_accuracy_evident"] = float(correct[sel].mean())
+    if config.head.bayesian:
+        mc.update(_data_uncertainty_stats(ev.data_uncertainty, val.evident))
     metrics = {
         "best_epoch": result.best_epoch,
         "epochs_run": len(result.history),
@@ -116,6 +118,27 @@ def _train(args: argparse.Namespace) -> int:
     line = ", ".join(f"{k} {v:.3f}" for k, v in mc.items())
     print(f"wrote {out}: {args.model}, best epoch {result.best_epoch}, {line} (T={rec.T})")
     return 0
+
+
+# Below this mean σ² on the validation frames the aleatoric head has collapsed: it no
+# longer tells noisy or ambiguous frames from clean ones (docs/recognition.md).
+COLLAPSED_SIGMA2 = 1e-3
+
+
+def _data_uncertainty_stats(du: np.ndarray, evident: np.ndarray | None) -> dict[str, float]:
+    """Mean σ² on the validation frames (all, evident, the rest); warns on a collapse."""
+    out = {"val_data_uncertainty": float(np.mean(du))}
+    if evident is not None and evident.any() and (~evident).any():
+        out["val_data_uncertainty_evident"] = float(np.mean(du[evident]))
+        out["val_data_uncertainty_other"] = float(np.mean(du[~evident]))
+    if out["val_data_uncertainty"] < COLLAPSED_SIGMA2:
+        log.warning(
+            "the data uncertainty has collapsed (mean σ² %.2g on the validation frames): the "
+            "head has fitted its training frames so closely that the aleatoric unit carries "
+            "little signal; try fewer --epochs or a smaller --patience (docs/recognition.md)",
+            out["val_data_uncertainty"],
+        )
+    return out
 
 
 def _register_train(sub: Any) -> None:
@@ -323,6 +346,10 @@ def _evaluate(args: argparse.Namespace) -> int:
                 "frames": len(fs),
                 "accuracy": accuracy(ev.target, fs.targets, defined),
                 "accuracy_evident": accuracy(ev.target, fs.targets, defined & evident),
+                # Table I's frames: evident (SyTj) or arm moving toward the target (GrTj).
+                "accuracy_table1": accuracy(
+                    ev.target, fs.targets, defined & _table1_mask(args.data, split, evident)
+                ),
                 "ece": ece,
                 "mce": mce,
                 "mean_confidence": float(np.mean(conf)) if len(conf) else float("nan"),
@@ -333,13 +360,28 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(json.dumps(result, indent=2))
     else:
         print(f"{config.kind} run {args.run} (T={T}, seed {args.seed}); ECE/MCE with 10 bins")
-        print(f"{'split':<14}{'frames':>8}{'acc':>8}{'acc(ev)':>9}{'ECE':>8}{'MCE':>8}")
+        print(
+            f"{'split':<14}{'frames':>8}{'acc':>8}{'acc(ev)':>9}{'acc(T.I)':>10}"
+            f"{'ECE':>8}{'MCE':>8}"
+        )
         for r in rows:
             print(
                 f"{r['split']:<14}{r['frames']:>8}{r['accuracy']:>8.3f}"
-                f"{r['accuracy_evident']:>9.3f}{r['ece']:>8.3f}{r['mce']:>8.3f}"
+                f"{r['accuracy_evident']:>9.3f}{r['accuracy_table1']:>10.3f}"
+                f"{r['ece']:>8.3f}{r['mce']:>8.3f}"
             )
+        print("acc(T.I): Table I's frames — evident (SyTj), arm moving toward the target (GrTj)")
     return 0
+
+
+def _table1_mask(data: Path, split: str, evident: np.ndarray) -> np.ndarray:
+    """Evident frames, or for a GrTj split the frames before the arm halts (segment ≠ H)."""
+    if not split.startswith("grtj_"):
+        return evident
+    from sim.dataset import load_split
+
+    seg = np.asarray(load_split(data, split).labels["segment"]).astype(str)
+    return np.asarray(seg != "H", dtype=bool)
 
 
 def _register_evaluate(sub: Any) -> None:

@@ -166,7 +166,7 @@ def _pretrain(args: argparse.Namespace) -> int:
         max_minutes=args.max_minutes,
         stop_after=args.stop_after,
     )
-    card = args.card if args.card is not None else args.out.parent / "BACKBONE_CARD.md"
+    card = args.card if args.card is not None else args.out.with_suffix(".md")
     rec = pretrain(
         args.out,
         cfg,
@@ -184,24 +184,26 @@ def _pretrain(args: argparse.Namespace) -> int:
 
 def _register_pretrain(sub: Any) -> None:
     from models.pretrain import PretrainConfig
-    from models.weights import DEFAULT_CHECKPOINT
+    from models.weights import SIM_PRETRAINED_CHECKPOINT
 
     d = PretrainConfig()
     p = sub.add_parser(
         "pretrain",
-        help="pretrain the default backbone offline on wide-distribution sim renders",
+        help="pretrain a MobileNetV2 backbone offline on wide-distribution sim renders",
         formatter_class=HelpFormatter,
         description=(
             "Render images from a distribution wider than the task (random objects, textures,\n"
             "lighting, poses; no held-out background, no undefined targets), train MobileNetV2\n"
             "on them and write the checkpoint, a JSON record and the model card.\n\n"
             "examples:\n"
-            "  grasp pretrain --out models/checkpoints/backbone.pt --overwrite\n"
+            "  grasp pretrain --out models/checkpoints/mobilenet_v2-sim.pt --overwrite\n"
             "  grasp pretrain --out /tmp/bb.pt --images 600 --epochs 1 --size 96   # a quick try\n"
             "  grasp pretrain --out bb.pt --seed 2 --max-minutes 20\n"
         ),
     )
-    p.add_argument("--out", type=Path, default=DEFAULT_CHECKPOINT, help="checkpoint to write")
+    p.add_argument(
+        "--out", type=Path, default=SIM_PRETRAINED_CHECKPOINT, help="checkpoint to write"
+    )
     p.add_argument("--seed", type=int, default=d.seed, help="seed for data, init and training")
     p.add_argument("--images", type=positive_int, default=d.images, help="images to render")
     p.add_argument("--epochs", type=positive_int, default=d.epochs, help="training epochs")
@@ -216,7 +218,7 @@ def _register_pretrain(sub: Any) -> None:
         "--card",
         type=Path,
         default=None,
-        help="model card (default: BACKBONE_CARD.md beside --out)",
+        help="model card (default: --out with the suffix .md)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

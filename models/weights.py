@@ -87,7 +87,10 @@ def get_arch(name: str) -> Arch:
 
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+# The shipped default: EfficientNet-Lite0 with the packaged ImageNet weights.
 DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "backbone.pt"
+# The paper's architecture, pretrained offline on simulated renders (``grasp pretrain``).
+SIM_PRETRAINED_CHECKPOINT = CHECKPOINT_DIR / "mobilenet_v2-sim.pt"
 
 # What the torchvision ImageNet weights were trained with (after scaling to [0, 1]).
 IMAGENET_NORMALIZE: dict[str, list[float]] = {

@@ -46,9 +46,10 @@ The session time is the sum of the six actions (start → last placement). Movem
 durations use the human-like reach model: ``duration = (0.75 s + 1.1 s/m × distance)``
 × (1 ± 15 %) (``sim.trajectories.GrTjParams``).
 
-Cost: the renders are tiny (``image_size`` 64 px by default) and the loop ticks at
-10 Hz of simulated time while the participant reaches or rotates (2 Hz while nothing
-can change); see docs/study.md for the measured run time.
+Fidelity: by default the loop ticks at the console's 30 Hz of simulated time while the
+participant reaches or rotates (2 Hz while nothing can change) and the forearm camera is
+rendered at the recognizer's own input size, so the recognizer sees what it sees in the
+console; see docs/study.md for the measured run time.
 """
 
 from __future__ import annotations
@@ -124,9 +125,9 @@ class SimConfig:
 
     participants: int = 2
     seed: int = 0
-    rate_hz: float = 10.0  # loop rate while reaching / rotating
+    rate_hz: float = 30.0  # loop rate while reaching / rotating (the console's)
     idle_hz: float = 2.0  # loop rate while nothing can change (transport, waiting)
-    image_size: int = 64
+    image_size: int | None = None  # camera render side; None: the recognizer's input size
     mc_samples: int = 100  # T of the recognizer
     threshold: float = 0.5
     suspend_s: float = 3.0
@@ -144,7 +145,7 @@ class SimConfig:
             raise UserError("rate_hz must be in 2..60")
         if not 1.0 <= self.idle_hz <= self.rate_hz:
             raise UserError("idle_hz must be in 1..rate_hz")
-        if not 16 <= self.image_size <= 256:
+        if self.image_size is not None and not 16 <= self.image_size <= 256:
             raise UserError("image_size must be in 16..256")
         if self.participant.tolerance_deg <= self.manual_rate_deg_s / self.rate_hz:
             raise UserError(
@@ -436,11 +437,12 @@ class Simulation:
         slots[3] = next(c for c in range(4) if c not in used)
         key = tuple(slots)
         if key not in self._arms:
+            size = self.cfg.image_size or recognizer_input_size(self.recognizer)
             cfg = SimArmConfig(
                 background=self.cfg.background,
                 permutation=(slots[0], slots[1], slots[2], slots[3]),
-                width=self.cfg.image_size,
-                height=self.cfg.image_size,
+                width=size,
+                height=size,
                 fps=self.cfg.rate_hz,
             )
             self._arms[key] = SimArm(cfg, clock=self.clock)
@@ -647,12 +649,21 @@ def resolve_recognizer(
     return rec, str(run_dir)
 
 
+def recognizer_input_size(recognizer: Recognizer, default: int = 224) -> int:
+    """The backbone input size of a recognizer (what the console renders it), else ``default``."""
+    run = getattr(recognizer, "run", None)
+    size = getattr(getattr(run, "config", None), "input_size", None)
+    return int(size) if isinstance(size, int) and 16 <= size <= 256 else default
+
+
 def simulate_study(
     cfg: SimConfig, recognizer: Recognizer, out: Path, *, run: str = "?", progress: bool = True
 ) -> dict[str, Any]:
     """Run the simulated study into ``out`` (must not hold one already)."""
     from tqdm import tqdm
 
+    if cfg.image_size is None:
+        cfg.image_size = recognizer_input_size(recognizer)
     cfg.validate()
     out = Path(out)
     if (out / "study.db").exists():
@@ -735,8 +746,16 @@ def register_simulate(
         "--backbone", type=Path, default=None, help="backbone file the run was trained on"
     )
     p.add_argument("--params", type=Path, default=None, help="JSON with SimConfig fields")
-    p.add_argument("--rate", dest="rate_hz", type=float, default=None, help="loop rate (15 Hz)")
-    p.add_argument("--image-size", dest="image_size", type=int, default=None, help="render px (64)")
+    p.add_argument(
+        "--rate", dest="rate_hz", type=float, default=None, help="loop rate, Hz (30, the console's)"
+    )
+    p.add_argument(
+        "--image-size",
+        dest="image_size",
+        type=int,
+        default=None,
+        help="camera render px (default: the recognizer's input size)",
+    )
     p.add_argument("--mc-samples", dest="mc_samples", type=int, default=None, help="T (100)")
     p.add_argument(
         "--sessions",

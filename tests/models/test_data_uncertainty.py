@@ -6,6 +6,7 @@ out with T Monte-Carlo samples as the recognizer does.
 """
 
 import numpy as np
+import pytest
 
 from models.mc import MCSampler
 from models.train import FeatureSet, TrainConfig, train_head
@@ -43,3 +44,38 @@ def test_sigma_squared_is_high_only_in_the_noisy_region() -> None:
     # measured: 86 %).
     top = du >= np.quantile(du, 0.9)
     assert noisy[top].mean() > 0.6
+
+
+@pytest.mark.slow
+def test_artifacts_raise_data_uncertainty_on_rendered_frames(tmp_path) -> None:
+    """On a small rendered dataset (the quick preset's training, validation and Noisy splits
+    at 96 px) with the shipped ImageNet backbone, occluded and motion-blurred frames get a
+    clearly higher data uncertainty than clean evident frames (measured: about 6× and 8×)."""
+    from models.backbone import Backbone
+    from models.train import load_feature_set
+    from sim.dataset import generate, load_split
+    from sim.presets import get_preset
+
+    preset = get_preset("quick", size=96)
+    generate(tmp_path, preset, seed=0, splits=["train", "val", "noisy"], progress=False)
+    bb = Backbone.load(None, input_size=96)
+    fs = {
+        s: load_feature_set(tmp_path, s, backbone=bb, progress=False)
+        for s in ("train", "val", "noisy")
+    }
+    cfg = TrainConfig(model="bmlp", epochs=30, patience=5, seed=0)
+    head = train_head(cfg, fs["train"], fs["val"], num_classes=4, progress=False).head
+    noisy = fs["noisy"]
+    du = np.concatenate(
+        [
+            summarize(*MCSampler(head, T=30, seed=0).run_trial(noisy.feats[t], i)).data_uncertainty
+            for i, t in enumerate(noisy.trials)
+        ]
+    )
+    lab = load_split(tmp_path, "noisy").labels
+    art = np.asarray(lab["artifact"]).astype(str)
+    clean_evident = (art == "none") & np.asarray(lab["evident"], dtype=bool)
+    assert clean_evident.sum() > 50
+    ref = du[clean_evident].mean()
+    for kind in ("occlusion", "blur"):
+        assert du[art == kind].mean() > 2.5 * ref, (kind, du[art == kind].mean(), ref)
