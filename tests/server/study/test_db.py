@@ -76,3 +76,70 @@ def test_migrations_render_for_postgresql() -> None:
     for table in ("users", "audit_log", "participants", "study_sessions", "session_events"):
         assert f"CREATE TABLE {table}" in sql
     assert "TIMESTAMP WITH TIME ZONE" in sql and "PRAGMA" not in sql
+
+
+# -- the same on a real PostgreSQL server (tests/server/study/pgserver.py) ------------------
+
+
+def test_postgresql_fresh_database_upgrades_to_head_and_matches_the_orm(pg_url: str) -> None:
+    db = open_database(pg_url)
+    try:
+        assert db.engine.dialect.name == "postgresql"
+        assert current_revision(db.engine) == head_revision()
+        assert {"users", "audit_log", "participants", "study_sessions", "session_events"} <= set(
+            db.tables()
+        )
+        with db.engine.connect() as c:
+            assert c.execute(text("SHOW synchronous_commit")).scalar() == "on"
+            diff = compare_metadata(MigrationContext.configure(c), Base.metadata)
+        assert diff == [], f"migrations and ORM disagree on PostgreSQL: {diff}"
+    finally:
+        db.close()
+
+
+def test_postgresql_reopen_keeps_rows_and_checks_roles(pg_url: str) -> None:
+    db = open_database(pg_url)
+    with db.session() as s:
+        s.add(User(username="ada", password_hash="x", role="admin"))
+        s.add(AuditEntry(username="ada", action="login", detail={"ip": "127.0.0.1"}))
+    db.close()
+    db = open_database(pg_url)  # a second upgrade to head is a no-op
+    try:
+        with db.session() as s:
+            assert s.scalars(select(User.username)).all() == ["ada"]
+            entry = s.scalars(select(AuditEntry)).one()
+            assert entry.detail == {"ip": "127.0.0.1"}
+            assert entry.t.tzinfo is not None
+        with pytest.raises(Exception, match="ck_users_role"), db.session() as s:
+            s.add(User(username="bob", password_hash="x", role="superuser"))
+    finally:
+        db.close()
+
+
+def test_postgresql_downgrade_to_base_and_upgrade_again(pg_url: str) -> None:
+    from alembic import command
+
+    from server.db import alembic_config
+
+    db = open_database(pg_url)
+    try:
+        with db.engine.begin() as conn:
+            cfg = alembic_config(pg_url)
+            cfg.attributes["connection"] = conn
+            command.downgrade(cfg, "base")
+        assert db.tables() == ["alembic_version"]
+    finally:
+        db.close()
+    db = open_database(pg_url)
+    try:
+        assert current_revision(db.engine) == head_revision()
+    finally:
+        db.close()
+
+
+def test_postgresql_unreachable_server_is_a_user_error(pg_server: object) -> None:
+    from tests.server.study.pgserver import _free_port
+
+    url = f"postgresql+psycopg://grasp@127.0.0.1:{_free_port()}/none"
+    with pytest.raises(UserError, match="could not open or migrate"):
+        open_database(url)

@@ -3,28 +3,14 @@ recovery of a session left running, resume and redo."""
 
 from __future__ import annotations
 
-import sqlite3
-from pathlib import Path
-
 import pytest
 
-from server.db import Database, open_database, sqlite_url
+from server.db import Database, open_database
 from server.study.protocol import participant_schedule, session_actions
 from server.study.schemas import ParticipantCreate
 from server.study.service import Conflict, NotFound, StudyService
 from tests.server.study.conftest import FakeClock
-
-
-def _events_on_disk(path: Path, sid: int) -> list[tuple[int, str, float]]:
-    """Read events through a separate raw sqlite3 connection (not the service's)."""
-    con = sqlite3.connect(path)
-    try:
-        rows = con.execute(
-            "SELECT seq, kind, t FROM session_events WHERE session_id = ? ORDER BY seq", (sid,)
-        ).fetchall()
-    finally:
-        con.close()
-    return [(int(a), str(b), float(c)) for a, b, c in rows]
+from tests.server.study.conftest import events_on_disk as _events_on_disk
 
 
 def test_participant_gets_its_schedule(service: StudyService) -> None:
@@ -43,7 +29,7 @@ def test_participant_gets_its_schedule(service: StudyService) -> None:
 
 
 def test_session_marks_are_on_disk_when_acknowledged(
-    service: StudyService, clock: FakeClock, db_path: Path
+    service: StudyService, clock: FakeClock, db_url: str
 ) -> None:
     p = service.create_participant(ParticipantCreate(code="P01", seed=1))
     s = service.start_next(p.id)
@@ -52,14 +38,14 @@ def test_session_marks_are_on_disk_when_acknowledged(
     acts = session_actions(s.permutation)
     assert s.instruction.text == acts[0].instruction
     assert s.counting[:3] == [s.start_number, s.start_number - 2, s.start_number - 4]
-    assert _events_on_disk(db_path, s.id) == [(0, "start", 0.0)]
+    assert _events_on_disk(db_url, s.id) == [(0, "start", 0.0)]
     with pytest.raises(Conflict, match="running"):
         service.start_next(p.id)
     for i in range(6):
         clock.advance(3.0 + i)
         d = service.mark(s.id)
         # acknowledged ⇒ readable by another connection
-        assert _events_on_disk(db_path, s.id)[-1][1] == "mark"
+        assert _events_on_disk(db_url, s.id)[-1][1] == "mark"
         assert d.marks == i + 1
         if i < 5:
             assert d.instruction is not None and d.instruction.text == acts[i + 1].instruction
@@ -72,7 +58,7 @@ def test_session_marks_are_on_disk_when_acknowledged(
     done = service.stop(s.id)
     assert done.status == "completed" and done.duration_s == pytest.approx(34.0)
     assert done.counting_errors == 1
-    kinds = [k for _, k, _ in _events_on_disk(db_path, s.id)]
+    kinds = [k for _, k, _ in _events_on_disk(db_url, s.id)]
     assert kinds == ["start"] + ["mark"] * 6 + ["counting_error", "stop"]
     with pytest.raises(Conflict, match="completed"):
         service.mark(s.id)
@@ -82,7 +68,7 @@ def test_session_marks_are_on_disk_when_acknowledged(
 
 
 def test_telemetry_is_recorded_in_order_only_while_running(
-    service: StudyService, clock: FakeClock, db_path: Path
+    service: StudyService, clock: FakeClock, db_url: str
 ) -> None:
     p = service.create_participant(ParticipantCreate(code="P01"))
     assert service.record("estimate", {"p": 0.1}) is False
@@ -91,7 +77,7 @@ def test_telemetry_is_recorded_in_order_only_while_running(
         clock.advance(0.01)
         assert service.record("wrist", {"i": i})
     service.mark(s.id)  # commits after the queued telemetry (one writer, FIFO)
-    ev = _events_on_disk(db_path, s.id)
+    ev = _events_on_disk(db_url, s.id)
     assert [k for _, k, _ in ev] == ["start"] + ["wrist"] * 50 + ["mark"]
     assert [q for q, _, _ in ev] == list(range(52))
     ts = [t for _, _, t in ev]
@@ -100,7 +86,7 @@ def test_telemetry_is_recorded_in_order_only_while_running(
     assert service.record("wrist", {}) is False
 
 
-def test_recover_resume_and_redo(db: Database, clock: FakeClock, db_path: Path) -> None:
+def test_recover_resume_and_redo(db: Database, clock: FakeClock, db_url: str) -> None:
     svc = StudyService(db, clock=clock)
     p = svc.create_participant(ParticipantCreate(code="P01", seed=2))
     s = svc.start_next(p.id)
@@ -110,7 +96,7 @@ def test_recover_resume_and_redo(db: Database, clock: FakeClock, db_path: Path) 
     svc.counting_error(s.id)
     svc.close()  # the "server" goes away without stopping the session
 
-    db2 = open_database(sqlite_url(db_path))
+    db2 = open_database(db_url)
     svc2 = StudyService(db2, clock=clock)
     try:
         assert svc2.recovered == [s.id]
@@ -142,11 +128,11 @@ def test_recover_resume_and_redo(db: Database, clock: FakeClock, db_path: Path) 
 
 
 def test_a_second_store_without_recovery_leaves_the_running_session(
-    service: StudyService, db_path: Path
+    service: StudyService, db_url: str
 ) -> None:
     p = service.create_participant(ParticipantCreate(code="P01"))
     s = service.start_next(p.id)
-    db2 = open_database(sqlite_url(db_path))
+    db2 = open_database(db_url)
     reader = StudyService(db2, recover=False)  # e.g. grasp study results beside a server
     try:
         assert reader.recovered == []
