@@ -19,6 +19,10 @@ start number, is scheduled).
 
 Session time is measured on the service's monotonic clock from ``start``.
 Only one session runs at a time (the console drives one arm).
+
+Several consoles may share one database: a running session of another console that is
+still up is never interrupted, and a participant's sessions run on one console at a
+time (:mod:`server.study.consoles`).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import logging
 import queue
 import threading
 import time
+import uuid
 import zlib
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -35,13 +40,14 @@ from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
 from core.errors import UserError
 from server.db import Database
 from server.db_models import utcnow
 from server.study import schemas
+from server.study.consoles import ConsoleLease, session_owner
 from server.study.models import Participant, SessionEvent, StudySession
 from server.study.protocol import (
     ACTIONS_PER_SESSION,
@@ -199,50 +205,74 @@ class StudyService:
         self._lock = threading.Lock()
         self._running: _Running | None = None
         self.on_session_start = on_session_start
+        #: this console's token, recorded in the start/resume events of its sessions
+        self.console = uuid.uuid4().hex
+        # Only consoles (server processes) hold a lease and recover: a tool that opens the
+        # database beside them (grasp study results) must not interrupt their sessions.
+        self._lease: ConsoleLease | None = None
+        if recover:
+            self._lease = ConsoleLease(db, self.console)
+            self._lease.acquire()
         self._writer = _Writer(db)
-        # Only the one server process that owns the database recovers: a tool that opens
-        # it beside a running server (grasp study results) must not interrupt its session.
-        self.recovered = self.recover() if recover else []
+        try:
+            self.recovered = self.recover() if recover else []
+        except BaseException:
+            self.close()
+            raise
 
     def close(self) -> None:
         self._writer.close()
+        if self._lease is not None:
+            self._lease.release()
 
     # -- start-up ------------------------------------------------------------------------
     def recover(self) -> list[int]:
-        """Mark sessions left ``running`` as ``interrupted``; returns their ids."""
+        """Mark sessions left ``running`` by a console that is no longer up as
+        ``interrupted``; returns their ids."""
 
         def job(s: Session) -> list[int]:
-            ids = []
-            for row in s.scalars(select(StudySession).where(StudySession.status == "running")):
-                if self._running is not None and self._running.session_id == row.id:
-                    continue
-                last = s.execute(
-                    select(func.max(SessionEvent.seq), func.max(SessionEvent.t)).where(
-                        SessionEvent.session_id == row.id
-                    )
-                ).one()
-                seq = -1 if last[0] is None else int(last[0])
-                s.add(
-                    SessionEvent(
-                        session_id=row.id,
-                        seq=seq + 1,
-                        t=float(last[1] or 0.0),
-                        kind="interrupted",
-                        data={"reason": "server stopped while the session was running"},
-                    )
-                )
-                row.status = "interrupted"
-                ids.append(row.id)
-            return ids
+            running = select(StudySession).where(StudySession.status == "running")
+            # FOR UPDATE: consoles starting together interrupt each session once
+            rows = s.scalars(running.order_by(StudySession.id).with_for_update()).all()
+            return [row.id for row in rows if self._interrupt_if_orphaned(s, row)]
 
         ids = self._writer.call(job)
         if ids:
             log.warning("sessions %s were running when the server stopped: interrupted", ids)
         return ids
 
+    def _interrupt_if_orphaned(self, s: Session, row: StudySession) -> bool:
+        """Mark the running ``row`` interrupted unless a live console (this one included)
+        runs it."""
+        if self._running is not None and self._running.session_id == row.id:
+            return False
+        if self._lease is not None and self._lease.alive(s, session_owner(s, row.id)):
+            return False
+        last = s.execute(
+            select(func.max(SessionEvent.seq), func.max(SessionEvent.t)).where(
+                SessionEvent.session_id == row.id
+            )
+        ).one()
+        seq = -1 if last[0] is None else int(last[0])
+        s.add(
+            SessionEvent(
+                session_id=row.id,
+                seq=seq + 1,
+                t=float(last[1] or 0.0),
+                kind="interrupted",
+                data={"reason": "server stopped while the session was running"},
+            )
+        )
+        row.status = "interrupted"
+        return True
+
     # -- participants ----------------------------------------------------------------------
     def create_participant(self, body: schemas.ParticipantCreate) -> schemas.ParticipantDetail:
         def job(s: Session) -> int:
+            if s.get_bind().dialect.name == "postgresql":
+                # consoles adding participants at once must not hand out one index twice
+                # (reads go on; other additions wait for this commit)
+                s.execute(text("LOCK TABLE participants IN SHARE ROW EXCLUSIVE MODE"))
             if s.scalar(select(Participant.id).where(Participant.code == body.code)) is not None:
                 raise Conflict(f"participant {body.code!r} exists; pick another code")
             index = int(s.scalar(select(func.count(Participant.id))) or 0)
@@ -379,11 +409,27 @@ class StudyService:
                 busy = self._running.session_id
                 raise Conflict(f"session {busy} is running; stop it before starting another")
             now = self._clock()
+            orphaned: list[int] = []
 
-            def job(s: Session) -> _Running:
-                p = s.get(Participant, participant_id)
+            def job(s: Session) -> _Running | None:
+                # the row lock makes a participant's starts on several consoles take turns
+                p = s.get(Participant, participant_id, with_for_update=True)
                 if p is None:
                     raise NotFound(f"participant {participant_id} does not exist")
+                busy = s.scalars(
+                    select(StudySession).where(
+                        StudySession.participant_id == participant_id,
+                        StudySession.status == "running",
+                    )
+                ).first()
+                if busy is not None:
+                    if self._interrupt_if_orphaned(s, busy):
+                        orphaned.append(busy.id)
+                        return None  # commit the interruption, then refuse below
+                    raise Conflict(
+                        f"participant {p.code} has session {busy.id} running on another "
+                        f"console; stop it there first"
+                    )
                 row = s.scalars(
                     select(StudySession)
                     .where(
@@ -409,11 +455,17 @@ class StudyService:
                         "start_number": row.start_number,
                         "ordinal": row.ordinal,
                         "attempt": row.attempt,
+                        "console": self.console,
                     },
                 )
                 return r
 
             r = self._writer.call(job)
+            if r is None:
+                raise Conflict(
+                    f"session {orphaned[0]} was left running by a console that stopped; "
+                    f"it is interrupted now: resume or redo it"
+                )
             self._running = r
         log.info("session %d started (%s)", r.session_id, r.mode)
         if self.on_session_start is not None:
@@ -484,7 +536,7 @@ class StudyService:
             now = self._clock()
 
             def job(s: Session) -> _Running:
-                row = s.get(StudySession, sid)
+                row = s.get(StudySession, sid, with_for_update=True)
                 if row is None:
                     raise NotFound(f"session {sid} does not exist")
                 if row.status != "interrupted":
@@ -507,7 +559,7 @@ class StudyService:
                     row.mode,
                 )
                 row.status = "running"
-                self._event(s, r, "resume", offset, {"marks": len(marks)})
+                self._event(s, r, "resume", offset, {"marks": len(marks), "console": self.console})
                 return r
 
             r = self._writer.call(job)
@@ -527,7 +579,7 @@ class StudyService:
                 raise Conflict(f"session {sid} is running; stop it before redoing it")
 
             def job(s: Session) -> int:
-                row = s.get(StudySession, sid)
+                row = s.get(StudySession, sid, with_for_update=True)
                 if row is None:
                     raise NotFound(f"session {sid} does not exist")
                 if row.status not in ("interrupted", "completed"):
