@@ -1,5 +1,6 @@
 """Crash safety: kill -9 a real study server mid-session, restart it, and find every
-acknowledged event on disk and the session marked interrupted; then resume and redo."""
+acknowledged event on disk and the session marked interrupted; then resume and redo.
+On PostgreSQL the same with a second console running its own session throughout."""
 
 from __future__ import annotations
 
@@ -20,10 +21,11 @@ ROOT = Path(__file__).resolve().parents[3]
 
 
 class Server:
-    def __init__(self, db: Path) -> None:
+    def __init__(self, db: Path | str) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        where = ["--db-url", db] if isinstance(db, str) else ["--db", str(db)]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "grasp", "study", "serve", "--db", str(db), "--port", "0"],
+            [sys.executable, "-m", "grasp", "study", "serve", *where, "--port", "0"],
             cwd=ROOT,
             env=env,
             stdout=subprocess.PIPE,
@@ -106,3 +108,74 @@ def test_kill_mid_session_then_resume_and_redo(tmp_path: Path) -> None:
             assert nxt["id"] == new["id"] and nxt["attempt"] == 1
     finally:
         b.stop()
+
+
+def _wait_for_lease_release(url: str, console: str) -> None:
+    """Block until the server has dropped ``console``'s lease (its connection ended)."""
+    import psycopg
+    from sqlalchemy.engine import make_url
+
+    from server.study.consoles import LOCK_CLASS, lock_key
+
+    dsn = make_url(url).set(drivername="postgresql").render_as_string(hide_password=False)
+    with psycopg.connect(dsn, autocommit=True) as c:
+        c.execute("SET statement_timeout = '60s'")
+        c.execute("SELECT pg_advisory_lock(%s, %s)", (LOCK_CLASS, lock_key(console)))
+        c.execute("SELECT pg_advisory_unlock(%s, %s)", (LOCK_CLASS, lock_key(console)))
+
+
+@pytest.mark.slow
+def test_postgresql_kill_one_console_of_two_mid_session(pg_url: str) -> None:
+    d = open_database(pg_url)
+    add_users(d)
+    d.close()
+    a = Server(pg_url)
+    b: Server | None = None
+    a2: Server | None = None
+    try:
+        with contextlib.closing(_client(a.url)) as ca:
+            p1 = ca.post("/api/participants", json={"code": "P01", "seed": 9}).json()["id"]
+            s1 = ca.post("/api/sessions", json={"participant_id": p1}).json()
+            for _ in range(3):
+                assert ca.post(f"/api/sessions/{s1['id']}/mark").status_code == 200
+            assert ca.post(f"/api/sessions/{s1['id']}/counting-error").status_code == 200
+            before = ca.get(f"/api/sessions/{s1['id']}").json()
+
+            b = Server(pg_url)  # a second console starts up while A runs P01's session
+            assert not any(x.startswith("interrupted sessions") for x in b.lines), b.lines
+            with contextlib.closing(_client(b.url)) as cb:
+                assert cb.get(f"/api/sessions/{s1['id']}").json()["status"] == "running"
+                r = cb.post("/api/sessions", json={"participant_id": p1})
+                assert r.status_code == 409 and "another console" in r.json()["detail"]
+                p2 = cb.post("/api/participants", json={"code": "P02"}).json()
+                assert p2["index"] == 1 and p2["first_mode"] == "manual"
+                s2 = cb.post("/api/sessions", json={"participant_id": p2["id"]}).json()
+                assert cb.post(f"/api/sessions/{s2['id']}/mark").status_code == 200
+                assert ca.post(f"/api/sessions/{s1['id']}/mark").status_code == 200
+                before = ca.get(f"/api/sessions/{s1['id']}").json()
+        a.kill9()  # console A dies mid-session; B keeps running P02's
+        _wait_for_lease_release(pg_url, before["events"][0]["data"]["console"])
+
+        a2 = Server(pg_url)
+        assert f"interrupted sessions: [{s1['id']}]" in a2.lines  # A's, not B's
+        with contextlib.closing(_client(a2.url)) as c, contextlib.closing(_client(b.url)) as cb:
+            after = c.get(f"/api/sessions/{s1['id']}").json()
+            assert after["status"] == "interrupted"
+            assert after["events"][:-1] == before["events"]  # everything acknowledged
+            assert after["events"][-1]["kind"] == "interrupted"
+            assert after["marks"] == 4 and after["counting_errors"] == 1
+            assert c.get(f"/api/sessions/{s2['id']}").json()["status"] == "running"
+            assert cb.post(f"/api/sessions/{s2['id']}/mark").json()["marks"] == 2
+            r = c.post(f"/api/sessions/{s1['id']}/resume").json()
+            assert r["status"] == "running" and r["instruction"]["step"] == 4
+            for _ in range(2):
+                assert c.post(f"/api/sessions/{s1['id']}/mark").status_code == 200
+            done = c.post(f"/api/sessions/{s1['id']}/stop").json()
+            assert done["status"] == "completed" and done["marks"] == 6
+            assert cb.post(f"/api/sessions/{s2['id']}/stop").json()["status"] == "completed"
+            res = cb.get("/api/participants").json()  # the dashboard's view from either
+            assert [(x["code"], x["completed"]) for x in res] == [("P01", 1), ("P02", 1)]
+    finally:
+        for srv in (a, b, a2):
+            if srv is not None:
+                srv.stop()
