@@ -12,8 +12,10 @@ export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
 # Debian packages: EGL/Mesa for offscreen MuJoCo rendering on the CPU, Chromium for
-# the browser tests, Node.js/npm for the web client build.
-DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium fonts-dejavu-core
+# the browser tests, Node.js/npm for the web client build, PostgreSQL for the study
+# store's tests (a private server they start themselves; no system service is used).
+DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium fonts-dejavu-core \
+  postgresql
 
 .PHONY: demo test setup system-deps venv web lint typecheck pytest checkpoints clean help
 

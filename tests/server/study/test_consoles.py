@@ -209,3 +209,60 @@ def test_sqlite_refuses_a_second_console_on_one_file(tmp_path: Path) -> None:
         assert b.recovered == [s.id]
     finally:
         c.close()
+
+
+def _console_leases(url: str) -> int:
+    from sqlalchemy import create_engine, text
+    from sqlalchemy.pool import NullPool
+
+    from server.study.consoles import LOCK_CLASS
+
+    engine = create_engine(url, poolclass=NullPool)
+    try:
+        with engine.connect() as c:
+            n = c.execute(
+                text(
+                    "SELECT count(*) FROM pg_locks WHERE locktype = 'advisory' "
+                    "AND classid = :k AND granted AND database = "
+                    "(SELECT oid FROM pg_database WHERE datname = current_database())"
+                ),
+                {"k": LOCK_CLASS},
+            ).scalar()
+    finally:
+        engine.dispose()
+    return int(n or 0)
+
+
+def test_grasp_serve_on_postgresql_holds_a_console_lease(
+    pg_url: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`grasp serve --database postgresql+psycopg://…` migrates the database and runs
+    the study store as a console (its lease is held while it serves, gone after)."""
+    import os
+    import signal
+
+    from grasp.cli import main
+    from server import console as console_mod
+    from server.db import current_revision, head_revision
+    from tests.server.conftest import make_console
+
+    console, _ = make_console()
+    monkeypatch.setattr(console_mod, "build_console", lambda config: console)
+    real_start = console.start
+    seen: list[int] = []
+
+    def start(timeout: float = 60.0) -> None:
+        real_start(timeout)
+        seen.append(_console_leases(pg_url))
+        os.kill(os.getpid(), signal.SIGTERM)  # handled: stops the console
+
+    monkeypatch.setattr(console, "start", start)
+    assert main(["serve", "--port", "0", "--no-viser", "--database", pg_url]) == 0
+    assert "console:  http://127.0.0.1:" in capsys.readouterr().out
+    assert seen == [1]
+    assert _console_leases(pg_url) == 0
+    db = open_database(pg_url, migrate=False)
+    try:
+        assert current_revision(db.engine) == head_revision()
+    finally:
+        db.close()
