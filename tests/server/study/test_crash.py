@@ -15,7 +15,8 @@ import httpx
 import pytest
 
 from server.db import open_database, sqlite_url
-from tests.server.study.conftest import USERS, add_users
+from tests.server.study.conftest import USERS, add_users, events_on_disk
+from tests.server.study.pgserver import PgServer
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -179,3 +180,32 @@ def test_postgresql_kill_one_console_of_two_mid_session(pg_url: str) -> None:
         for srv in (a, b, a2):
             if srv is not None:
                 srv.stop()
+
+
+def test_postgresql_server_crash_keeps_acknowledged_events(
+    pg_server: PgServer, pg_url: str
+) -> None:
+    """The database server itself crashes (immediate shutdown: no checkpoint, WAL replay
+    at restart) mid-session: every acknowledged event is back after the restart, and
+    the console writes on over fresh connections."""
+    from server.study.schemas import ParticipantCreate
+    from server.study.service import StudyService
+
+    db = open_database(pg_url)
+    svc = StudyService(db)
+    try:
+        p = svc.create_participant(ParticipantCreate(code="P01", seed=3))
+        s = svc.start_next(p.id)
+        for _ in range(2):
+            svc.mark(s.id)
+        svc.counting_error(s.id)
+        pg_server.stop("immediate")  # like kill -9 of the PostgreSQL server
+        pg_server.start()
+        kinds = [k for _, k, _ in events_on_disk(pg_url, s.id)]
+        assert kinds == ["start", "mark", "mark", "counting_error"]
+        assert svc.mark(s.id).marks == 3  # the writer reconnects (pool_pre_ping)
+        assert svc.stop(s.id).status == "completed"
+        assert [k for _, k, _ in events_on_disk(pg_url, s.id)][-2:] == ["mark", "stop"]
+    finally:
+        svc.close()
+        db.close()
