@@ -137,7 +137,11 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
         raise
     # The study store on the same database; sessions a crash left running are marked
     # interrupted here.
-    study = StudyService(auth.db)
+    try:
+        study = StudyService(auth.db)
+    except BaseException:  # e.g. another console already records into this SQLite file
+        auth.close()
+        raise
     app = create_app(console, auth=auth, web_dist=config.web_dist)
     attach_study(app, study)
     try:

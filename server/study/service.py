@@ -246,8 +246,8 @@ class StudyService:
         runs it."""
         if self._running is not None and self._running.session_id == row.id:
             return False
-        if self._lease is not None and self._lease.alive(s, session_owner(s, row.id)):
-            return False
+        if self._lease is None or self._lease.alive(s, session_owner(s, row.id)):
+            return False  # without a lease of its own a store cannot tell who is alive
         last = s.execute(
             select(func.max(SessionEvent.seq), func.max(SessionEvent.t)).where(
                 SessionEvent.session_id == row.id
