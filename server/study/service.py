@@ -209,10 +209,10 @@ class StudyService:
         self.console = uuid.uuid4().hex
         # Only consoles (server processes) hold a lease and recover: a tool that opens the
         # database beside them (grasp study results) must not interrupt their sessions.
-        self._lease: ConsoleLease | None = None
+        self.lease: ConsoleLease | None = None
         if recover:
-            self._lease = ConsoleLease(db, self.console)
-            self._lease.acquire()
+            self.lease = ConsoleLease(db, self.console)
+            self.lease.acquire()
         self._writer = _Writer(db)
         try:
             self.recovered = self.recover() if recover else []
@@ -222,8 +222,8 @@ class StudyService:
 
     def close(self) -> None:
         self._writer.close()
-        if self._lease is not None:
-            self._lease.release()
+        if self.lease is not None:
+            self.lease.release()
 
     # -- start-up ------------------------------------------------------------------------
     def recover(self) -> list[int]:
@@ -246,7 +246,7 @@ class StudyService:
         runs it."""
         if self._running is not None and self._running.session_id == row.id:
             return False
-        if self._lease is None or self._lease.alive(s, session_owner(s, row.id)):
+        if self.lease is None or self.lease.alive(s, session_owner(s, row.id)):
             return False  # without a lease of its own a store cannot tell who is alive
         last = s.execute(
             select(func.max(SessionEvent.seq), func.max(SessionEvent.t)).where(

@@ -204,6 +204,17 @@ def test_postgresql_server_crash_keeps_acknowledged_events(
         kinds = [k for _, k, _ in events_on_disk(pg_url, s.id)]
         assert kinds == ["start", "mark", "mark", "counting_error"]
         assert svc.mark(s.id).marks == 3  # the writer reconnects (pool_pre_ping)
+        # the lock went with the old server; the console's lease check takes it again
+        # (its thread does this every CHECK_S seconds), so a console starting now
+        # leaves the running session alone
+        assert svc.lease is not None and svc.lease.check()
+        db2 = open_database(pg_url)
+        other = StudyService(db2)
+        try:
+            assert other.recovered == []
+        finally:
+            other.close()
+            db2.close()
         assert svc.stop(s.id).status == "completed"
         assert [k for _, k, _ in events_on_disk(pg_url, s.id)][-2:] == ["mark", "stop"]
     finally:
