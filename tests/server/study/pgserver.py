@@ -58,12 +58,22 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _base_dir() -> str:
+    """Where the cluster's folder goes: the temp folder, unless the server account could
+    not reach it (as root) or its socket path would be too long (107 bytes)."""
+    base = Path(tempfile.gettempdir()).resolve()
+    reachable = all(p.stat().st_mode & 0o001 for p in (base, *base.parents))
+    if (os.geteuid() == 0 and not reachable) or len(str(base)) > 60:
+        return "/tmp"
+    return str(base)
+
+
 class PgServer:
     """One running test cluster; :meth:`database` makes a fresh, empty database."""
 
     def __init__(self, bindir: Path) -> None:
         self.bindir = bindir
-        self.root = Path(tempfile.mkdtemp(prefix="grasp-pg-"))
+        self.root = Path(tempfile.mkdtemp(prefix="grasp-pg-", dir=_base_dir()))
         self.data = self.root / "data"
         self.log = self.root / "server.log"
         self.port = 0
