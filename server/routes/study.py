@@ -6,7 +6,7 @@ Handlers that write wait for the commit of what they acknowledge; they run on th
 thread pool (plain ``def``, or ``run_in_threadpool``), never on the event loop.
 
 Access control is one router-level dependency, :func:`study_access`: every route needs
-a logged-in user of ``app.state.auth`` (401); the writing routes (all POST) need the
+a logged-in user of ``app.state.auth`` (401); the writing routes (POST, PUT, PATCH) need the
 admin or clinician role (403 for operators and observers).
 
 Starting or resuming a session first switches the console (``app.state.console``,
@@ -124,6 +124,17 @@ def get_participant(pid: int, study: StudyDep) -> schemas.ParticipantDetail:
         raise _http(e) from None
 
 
+@router.patch("/participants/{pid}", response_model=schemas.ParticipantDetail)
+def update_participant(
+    pid: int, body: schemas.ParticipantUpdate, study: StudyDep
+) -> schemas.ParticipantDetail:
+    """Change a participant's code or notes."""
+    try:
+        return study.update_participant(pid, body)
+    except UserError as e:
+        raise _http(e) from None
+
+
 @router.post("/sessions", response_model=schemas.SessionDetail, status_code=201)
 async def start_session(
     body: schemas.SessionStart, study: StudyDep, request: Request
@@ -164,6 +175,15 @@ def mark(sid: int, study: StudyDep) -> schemas.SessionDetail:
         raise _http(e) from None
 
 
+@router.post("/sessions/{sid}/undo", response_model=schemas.SessionDetail)
+def undo(sid: int, study: StudyDep) -> schemas.SessionDetail:
+    """Cancel the newest mark or counting error (recorded as an ``undo`` event)."""
+    try:
+        return study.undo(sid)
+    except UserError as e:
+        raise _http(e) from None
+
+
 @router.post("/sessions/{sid}/stop", response_model=schemas.SessionDetail)
 def stop(sid: int, study: StudyDep) -> schemas.SessionDetail:
     try:
@@ -178,6 +198,17 @@ def counting_error(
 ) -> schemas.SessionDetail:
     try:
         return study.counting_error(sid, "" if body is None else body.note)
+    except UserError as e:
+        raise _http(e) from None
+
+
+@router.put("/sessions/{sid}/counting-errors/{seq}/note", response_model=schemas.SessionDetail)
+def counting_error_note(
+    sid: int, seq: int, body: schemas.NoteIn, study: StudyDep
+) -> schemas.SessionDetail:
+    """Set the note of counting error ``seq`` (recorded as a ``note`` event)."""
+    try:
+        return study.note(sid, seq, body.note)
     except UserError as e:
         raise _http(e) from None
 

@@ -2,11 +2,14 @@
 
 A participant's whole schedule (24 sessions: 12 per control mode) is written as
 ``sessions`` rows with status ``scheduled`` when the participant is created.
-Session status moves ``scheduled → running → completed``; a server that stops while a
+Session status moves ``scheduled → running → completed`` (six marks; ``incomplete`` when
+stopped with fewer, which does not count in the results); a server that stops while a
 session runs leaves it ``running`` and the next start-up marks it ``interrupted``; an
 interrupted (or completed) session can be *resumed* (``running`` again, events append)
 or *redone* (the row becomes ``redone`` and a fresh ``scheduled`` attempt of the same
-schedule slot is added). Only ``completed`` sessions count in the results.
+schedule slot is added; incomplete and completed sessions can be redone too). Only
+``completed`` sessions count in the results, with ``duration_s`` = the session time of
+the sixth mark; ``stop_s`` is the session time when Stop was pressed.
 """
 
 from __future__ import annotations
@@ -29,7 +32,14 @@ from sqlalchemy.orm import Mapped, mapped_column, relationship
 from server.db_models import Base, utcnow
 
 #: Session states (see the module docstring).
-SESSION_STATES: tuple[str, ...] = ("scheduled", "running", "completed", "interrupted", "redone")
+SESSION_STATES: tuple[str, ...] = (
+    "scheduled",
+    "running",
+    "completed",
+    "incomplete",
+    "interrupted",
+    "redone",
+)
 
 
 class Participant(Base):
@@ -74,7 +84,9 @@ class StudySession(Base):
     status: Mapped[str] = mapped_column(String(16), nullable=False, default="scheduled")
     started_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True))
     stopped_at: Mapped[dt.datetime | None] = mapped_column(DateTime(timezone=True))
+    # session time of the sixth mark: the session's time in the results
     duration_s: Mapped[float | None] = mapped_column(Float)
+    stop_s: Mapped[float | None] = mapped_column(Float)  # session time of Stop
     counting_errors: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     marks: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
 
@@ -84,8 +96,10 @@ class StudySession(Base):
 class SessionEvent(Base):
     """One recorded event of a session, in order (``seq``) with its session time ``t``.
 
-    ``kind``: ``start``, ``stop``, ``mark``, ``counting_error``, ``resume``,
-    ``interrupted``, ``manual``, ``autonomous``, ``estimate``, ``wrist``, ``mode``.
+    ``kind``: ``start``, ``stop``, ``mark``, ``counting_error``, ``undo`` (data
+    ``undoes``: the seq of the mark or counting error it cancels), ``note`` (data
+    ``for_seq``, ``note``: a counting error's edited note), ``resume``, ``interrupted``,
+    ``manual``, ``autonomous``, ``estimate``, ``wrist``, ``mode``.
     """
 
     __tablename__ = "session_events"

@@ -119,6 +119,13 @@ def session_actions(permutation: tuple[int, ...] | list[int]) -> list[Action]:
     return out
 
 
+def near_row_objects(permutation: tuple[int, ...] | list[int]) -> list[str]:
+    """The objects on the near-row marks ``N1 N2 N3`` (left to right) at the start."""
+    p = check_permutation(permutation)
+    at_column = {col: OBJECTS[k].name for k, col in enumerate(p)}
+    return [at_column[c] for c in range(N_COLUMNS)]
+
+
 def counting_sequence(start: int, n: int) -> list[int]:
     """The first ``n`` numbers of the dual task from ``start``: start, start−2, …"""
     return [start - COUNT_STEP * i for i in range(n)]

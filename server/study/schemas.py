@@ -9,7 +9,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 Mode = Literal["shared", "manual"]
-SessionStatus = Literal["scheduled", "running", "completed", "interrupted", "redone"]
+SessionStatus = Literal["scheduled", "running", "completed", "incomplete", "interrupted", "redone"]
 
 
 class ParticipantCreate(BaseModel):
@@ -17,6 +17,16 @@ class ParticipantCreate(BaseModel):
     code: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
     notes: str = Field(default="", max_length=1000)
+
+
+class ParticipantUpdate(BaseModel):
+    """A partial edit of a participant: omitted fields keep their value."""
+
+    model_config = ConfigDict(extra="forbid")
+    code: str | None = Field(
+        default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$"
+    )
+    notes: str | None = Field(default=None, max_length=1000)
 
 
 class Instruction(BaseModel):
@@ -39,11 +49,13 @@ class SessionSummary(BaseModel):
     mode: Mode
     set_index: int
     permutation: list[int]
+    near_row: list[str]  # the objects on N1 N2 N3 (left to right) at the start
     start_number: int
     status: SessionStatus
     started_at: dt.datetime | None
     stopped_at: dt.datetime | None
-    duration_s: float | None
+    duration_s: float | None  # session time of the sixth mark (the session's time)
+    stop_s: float | None  # session time when Stop was pressed
     counting_errors: int
     marks: int
 
@@ -75,6 +87,19 @@ class CountingErrorIn(BaseModel):
     note: str = Field(default="", max_length=500)
 
 
+class NoteIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    note: str = Field(max_length=500)
+
+
+class CountingError(BaseModel):
+    """A counting error that is not undone, with its newest note."""
+
+    seq: int  # the counting_error event
+    t: float
+    note: str
+
+
 class Event(BaseModel):
     seq: int
     t: float
@@ -92,7 +117,9 @@ class Split(BaseModel):
 class SessionDetail(SessionSummary):
     participant_code: str
     instruction: Instruction | None  # None when all six actions are marked
-    splits: list[Split]
+    splits: list[Split]  # the live marks (undone ones left out)
+    counting_error_list: list[CountingError]
+    can_undo: bool  # running, with a mark or counting error to undo
     events: list[Event]
     counting: list[int]  # the first numbers of the dual task
 

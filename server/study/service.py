@@ -3,7 +3,8 @@
 Every write goes through one writer thread (:class:`_Writer`) that owns the database
 writes, so events get gap-free sequence numbers in the order they happened.
 
-- Acknowledged operations (start, mark, stop, counting error, resume, redo) submit a
+- Acknowledged operations (start, mark, undo, stop, counting error, note, resume, redo,
+  participant edits) submit a
   job and wait until it is **committed** (SQLite: WAL + ``synchronous=FULL``, so it is
   on disk) before they return; the REST API answers only then.
 - Telemetry events (:meth:`StudyService.record`, from the console's control-loop
@@ -17,7 +18,16 @@ recorded event; the time the server was down is not counted) or *redone* (the ro
 becomes ``redone``; a new attempt of the same schedule slot, with a fresh dual-task
 start number, is scheduled).
 
-Session time is measured on the service's monotonic clock from ``start``.
+Session time is measured on the service's monotonic clock from ``start``. The time of a
+session (``duration_s``, what Table III uses) is the session time of its **sixth mark**:
+the task ends with the last grasp-and-place action, not when the clinician presses Stop
+(``stop_s`` keeps that time too). A session stopped with fewer than six marks is
+``incomplete``: it has no time and does not count in the results (redo it).
+
+Nothing is deleted: *undo* of the last mark or counting error is an ``undo`` event naming
+the event it cancels, and an edited counting-error note is a ``note`` event; the counts,
+splits and notes the API answers are computed from the live (not undone) events.
+
 Only one session runs at a time (the console drives one arm).
 """
 
@@ -29,9 +39,9 @@ import queue
 import threading
 import time
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numpy as np
@@ -48,6 +58,7 @@ from server.study.protocol import (
     START_NUMBER_RANGE,
     counting_sequence,
     first_mode,
+    near_row_objects,
     participant_schedule,
     session_actions,
 )
@@ -61,6 +72,8 @@ T = TypeVar("T")
 ACK_TIMEOUT_S = 30.0
 #: Most queued telemetry events committed in one transaction.
 BATCH = 256
+#: Session states a redo accepts.
+REDOABLE: tuple[str, ...] = ("interrupted", "incomplete", "completed")
 
 
 class NotFound(UserError):
@@ -165,10 +178,55 @@ class _Running:
     t0: float  # service clock at start/resume
     offset: float  # session time already elapsed before t0 (resume)
     seq: int  # next event sequence number
-    marks: int
-    last_mark_t: float
     mode: str
+    mark_times: list[float] = field(default_factory=list)  # live marks' session times
+    # (seq, kind) of the live marks and counting errors, newest last: what undo cancels
+    undoable: list[tuple[int, str]] = field(default_factory=list)
     closed: bool = False  # set on the writer thread by the stop job
+
+    @property
+    def marks(self) -> int:
+        return len(self.mark_times)
+
+    @property
+    def last_mark_t(self) -> float:
+        return self.mark_times[-1] if self.mark_times else 0.0
+
+
+#: Event kinds an undo can cancel.
+UNDOABLE: tuple[str, ...] = ("mark", "counting_error")
+
+
+@dataclass(frozen=True)
+class LiveEvents:
+    """A session's marks and counting errors with the undone ones left out, and the
+    newest note of each counting error."""
+
+    marks: list[SessionEvent]
+    errors: list[SessionEvent]
+    notes: dict[int, str]
+
+    @property
+    def undoable(self) -> list[tuple[int, str]]:
+        both = sorted([*self.marks, *self.errors], key=lambda e: e.seq)
+        return [(e.seq, e.kind) for e in both]
+
+
+def live_events(events: Sequence[SessionEvent]) -> LiveEvents:
+    """Replay ``events`` (in ``seq`` order): undo events cancel the event they name."""
+    undone = {
+        int(e.data["undoes"])
+        for e in events
+        if e.kind == "undo" and isinstance(e.data.get("undoes"), int)
+    }
+    marks = [e for e in events if e.kind == "mark" and e.seq not in undone]
+    errors = [e for e in events if e.kind == "counting_error" and e.seq not in undone]
+    notes = {e.seq: str(e.data.get("note", "")) for e in errors}
+    for e in events:
+        target = e.data.get("for_seq") if e.kind == "note" else None
+        if isinstance(target, int) and target in notes:
+            notes[target] = str(e.data.get("note", ""))
+    return LiveEvents(marks, errors, notes)
 
 
 def default_seed(code: str) -> int:
@@ -275,6 +333,27 @@ class StudyService:
         log.info("participant %s created (id %d)", body.code, pid)
         return self.participant(pid)
 
+    def update_participant(
+        self, pid: int, body: schemas.ParticipantUpdate
+    ) -> schemas.ParticipantDetail:
+        """Change a participant's code or notes (the seed, index and schedule stay)."""
+
+        def job(s: Session) -> None:
+            p = s.get(Participant, pid)
+            if p is None:
+                raise NotFound(f"participant {pid} does not exist")
+            if body.code is not None and body.code != p.code:
+                clash = s.scalar(select(Participant.id).where(Participant.code == body.code))
+                if clash is not None:
+                    raise Conflict(f"participant {body.code!r} exists; pick another code")
+                p.code = body.code
+            if body.notes is not None:
+                p.notes = body.notes
+
+        self._writer.call(job)
+        log.info("participant %d edited", pid)
+        return self.participant(pid)
+
     def participants(self) -> list[schemas.Participant]:
         with self.db.session() as s:
             out = []
@@ -339,11 +418,13 @@ class StudyService:
             mode=r.mode,  # type: ignore[arg-type]
             set_index=r.set_index,
             permutation=list(r.permutation),
+            near_row=near_row_objects(r.permutation),
             start_number=r.start_number,
             status=r.status,  # type: ignore[arg-type]
             started_at=utc(r.started_at),
             stopped_at=utc(r.stopped_at),
             duration_s=r.duration_s,
+            stop_s=r.stop_s,
             counting_errors=r.counting_errors,
             marks=r.marks,
         )
@@ -397,7 +478,7 @@ class StudyService:
                     raise Conflict(f"participant {p.code} has no scheduled session left")
                 row.status = "running"
                 row.started_at = utcnow()
-                r = _Running(row.id, participant_id, now, 0.0, 0, 0, 0.0, row.mode)
+                r = _Running(row.id, participant_id, now, 0.0, 0, row.mode)
                 self._event(
                     s,
                     r,
@@ -431,15 +512,43 @@ class StudyService:
                 raise Conflict(f"all {ACTIONS_PER_SESSION} actions are marked; stop the session")
             t = r.offset + (self._clock() - r.t0)
 
+            def job(s: Session) -> int:
+                row = s.get(StudySession, sid)
+                assert row is not None
+                seq = r.seq
+                self._event(s, r, "mark", t, {"step": r.marks, "split_s": t - r.last_mark_t})
+                row.marks = r.marks + 1
+                return seq
+
+            seq = self._writer.call(job)
+            r.mark_times.append(t)
+            r.undoable.append((seq, "mark"))
+        return self.session(sid)
+
+    def undo(self, sid: int) -> schemas.SessionDetail:
+        """Cancel the newest live mark or counting error of the running session: an
+        ``undo`` event that names it (the event itself stays)."""
+        with self._lock:
+            r = self._require_running(sid)
+            if not r.undoable:
+                raise Conflict(f"session {sid} has no mark or counting error to undo")
+            seq, kind = r.undoable[-1]
+            t = r.offset + (self._clock() - r.t0)
+
             def job(s: Session) -> None:
                 row = s.get(StudySession, sid)
                 assert row is not None
-                self._event(s, r, "mark", t, {"step": r.marks, "split_s": t - r.last_mark_t})
-                row.marks = r.marks + 1
+                self._event(s, r, "undo", t, {"undoes": seq, "kind": kind})
+                if kind == "mark":
+                    row.marks = r.marks - 1
+                else:
+                    row.counting_errors = max(0, row.counting_errors - 1)
 
             self._writer.call(job)
-            r.marks += 1
-            r.last_mark_t = t
+            r.undoable.pop()
+            if kind == "mark":
+                r.mark_times.pop()
+        log.info("session %d: %s (event %d) undone", sid, kind, seq)
         return self.session(sid)
 
     def counting_error(self, sid: int, note: str = "") -> schemas.SessionDetail:
@@ -447,33 +556,79 @@ class StudyService:
             r = self._require_running(sid)
             t = r.offset + (self._clock() - r.t0)
 
-            def job(s: Session) -> None:
+            def job(s: Session) -> int:
                 row = s.get(StudySession, sid)
                 assert row is not None
                 row.counting_errors += 1
+                seq = r.seq
                 self._event(s, r, "counting_error", t, {"note": note})
+                return seq
+
+            seq = self._writer.call(job)
+            r.undoable.append((seq, "counting_error"))
+        return self.session(sid)
+
+    def note(self, sid: int, seq: int, note: str) -> schemas.SessionDetail:
+        """Set the note of counting error ``seq`` of session ``sid`` (running or not):
+        a ``note`` event; the first note stays in the counting-error event."""
+        with self._lock:
+            r = self._running if self.running_session_id == sid else None
+            now_t = None if r is None else r.offset + (self._clock() - r.t0)
+
+            def job(s: Session) -> None:
+                row = s.get(StudySession, sid)
+                if row is None:
+                    raise NotFound(f"session {sid} does not exist")
+                evs = s.scalars(
+                    select(SessionEvent)
+                    .where(SessionEvent.session_id == sid)
+                    .order_by(SessionEvent.seq)
+                ).all()
+                if seq not in {e.seq for e in live_events(evs).errors}:
+                    raise NotFound(
+                        f"session {sid} has no counting error {seq}; the session detail "
+                        f"lists them under counting_error_list"
+                    )
+                data = {"for_seq": seq, "note": note}
+                if r is not None and now_t is not None:
+                    self._event(s, r, "note", now_t, data)
+                    return
+                last_t = max((e.t for e in evs), default=0.0)
+                s.add(
+                    SessionEvent(
+                        session_id=sid, seq=evs[-1].seq + 1, t=last_t, kind="note", data=data
+                    )
+                )
 
             self._writer.call(job)
         return self.session(sid)
 
     def stop(self, sid: int) -> schemas.SessionDetail:
-        """End the session: completed, its time is the session time now."""
+        """End the session. With six marks it is ``completed`` and its time is the time
+        of the sixth mark; with fewer it is ``incomplete`` (no time, not in the
+        results). The session time at Stop is kept as ``stop_s`` either way."""
         with self._lock:
             r = self._require_running(sid)
             t = r.offset + (self._clock() - r.t0)
+            complete = r.marks >= ACTIONS_PER_SESSION
+            duration = r.mark_times[ACTIONS_PER_SESSION - 1] if complete else None
 
             def job(s: Session) -> None:
                 row = s.get(StudySession, sid)
                 assert row is not None
                 self._event(s, r, "stop", t, {"marks": r.marks})
                 r.closed = True
-                row.status = "completed"
+                row.status = "completed" if complete else "incomplete"
                 row.stopped_at = utcnow()
-                row.duration_s = t
+                row.stop_s = t
+                row.duration_s = duration
 
             self._writer.call(job)
             self._running = None
-        log.info("session %d completed in %.2f s", sid, t)
+        if duration is not None:
+            log.info("session %d completed in %.2f s (stopped at %.2f s)", sid, duration, t)
+        else:
+            log.info("session %d stopped with %d of 6 marks: incomplete", sid, r.marks)
         return self.session(sid)
 
     def resume(self, sid: int) -> schemas.SessionDetail:
@@ -495,19 +650,19 @@ class StudyService:
                     .order_by(SessionEvent.seq)
                 ).all()
                 offset = max((e.t for e in evs), default=0.0)
-                marks = [e for e in evs if e.kind == "mark"]
+                live = live_events(evs)
                 r = _Running(
                     sid,
                     row.participant_id,
                     now,
                     offset,
                     (evs[-1].seq + 1) if evs else 0,
-                    len(marks),
-                    marks[-1].t if marks else 0.0,
                     row.mode,
+                    mark_times=[e.t for e in live.marks],
+                    undoable=live.undoable,
                 )
                 row.status = "running"
-                self._event(s, r, "resume", offset, {"marks": len(marks)})
+                self._event(s, r, "resume", offset, {"marks": r.marks})
                 return r
 
             r = self._writer.call(job)
@@ -520,8 +675,8 @@ class StudyService:
         return self.session(sid)
 
     def redo(self, sid: int) -> schemas.SessionDetail:
-        """Discard an interrupted or completed session and schedule it again; returns
-        the new (scheduled) attempt."""
+        """Discard an interrupted, incomplete or completed session and schedule it again
+        (the old row stays, as ``redone``); returns the new (scheduled) attempt."""
         with self._lock:
             if self._running is not None and self._running.session_id == sid:
                 raise Conflict(f"session {sid} is running; stop it before redoing it")
@@ -530,10 +685,10 @@ class StudyService:
                 row = s.get(StudySession, sid)
                 if row is None:
                     raise NotFound(f"session {sid} does not exist")
-                if row.status not in ("interrupted", "completed"):
+                if row.status not in REDOABLE:
                     raise Conflict(
-                        f"session {sid} is {row.status}; only interrupted or completed "
-                        f"sessions can be redone"
+                        f"session {sid} is {row.status}; only interrupted, incomplete or "
+                        f"completed sessions can be redone"
                     )
                 p = s.get(Participant, row.participant_id)
                 assert p is not None
@@ -627,17 +782,22 @@ class StudyService:
                 .where(SessionEvent.session_id == sid)
                 .order_by(SessionEvent.seq)
             ).all()
-            splits = [
-                schemas.Split(
-                    step=int(e.data.get("step", i)), t=e.t, split_s=float(e.data["split_s"])
-                )
-                for i, e in enumerate(x for x in evs if x.kind == "mark")
-            ]
+            live = live_events(evs)
+            splits = []
+            prev = 0.0
+            for i, e in enumerate(live.marks):
+                splits.append(schemas.Split(step=i, t=e.t, split_s=e.t - prev))
+                prev = e.t
             return schemas.SessionDetail(
                 **self._summary(row).model_dump(),
                 participant_code=p.code,
                 instruction=self._instruction(row),
                 splits=splits,
+                counting_error_list=[
+                    schemas.CountingError(seq=e.seq, t=e.t, note=live.notes.get(e.seq, ""))
+                    for e in live.errors
+                ],
+                can_undo=bool(live.undoable) and row.status == "running",
                 events=[
                     schemas.Event(
                         seq=e.seq, t=e.t, wall=utc(e.wall) or e.wall, kind=e.kind, data=e.data

@@ -76,3 +76,54 @@ def test_migrations_render_for_postgresql() -> None:
     for table in ("users", "audit_log", "participants", "study_sessions", "session_events"):
         assert f"CREATE TABLE {table}" in sql
     assert "TIMESTAMP WITH TIME ZONE" in sql and "PRAGMA" not in sql
+
+
+def test_upgrade_times_completed_sessions_by_their_sixth_mark(tmp_path: Path) -> None:
+    """A database written before session time was the sixth mark: its completed
+    sessions get ``stop_s`` = the old time and ``duration_s`` = the sixth mark; one
+    stopped with fewer marks becomes incomplete (out of the results)."""
+    from server.db import make_engine, upgrade
+
+    url = sqlite_url(tmp_path / "old.db")
+    engine = make_engine(url)
+    upgrade(engine, url, "0002_auth")
+    with engine.begin() as c:
+        c.execute(
+            text(
+                'INSERT INTO participants (id, code, "index", seed, first_mode, notes, '
+                "created_at) VALUES (1, 'P01', 0, 1, 'shared', '', '2026-12-01 10:00:00')"
+            )
+        )
+        for sid, marks, stopped in ((1, 6, 21.06), (2, 3, 9.5)):
+            c.execute(
+                text(
+                    "INSERT INTO study_sessions (id, participant_id, ordinal, attempt, mode, "
+                    "set_index, permutation, start_number, status, duration_s, "
+                    "counting_errors, marks) VALUES (:id, 1, :o, 0, 'shared', 0, '[0, 1, 2]', "
+                    "90, 'completed', :d, 0, :m)"
+                ),
+                {"id": sid, "o": sid - 1, "d": stopped, "m": marks},
+            )
+            kinds = ["start"] + ["mark"] * marks + ["stop"]
+            times = [0.0] + [3.0 * (i + 1) + 0.55 * (i == 5) for i in range(marks)] + [stopped]
+            for seq, (k, t) in enumerate(zip(kinds, times, strict=True)):
+                c.execute(
+                    text(
+                        "INSERT INTO session_events (session_id, seq, t, wall, kind, data) "
+                        "VALUES (:s, :q, :t, '2026-12-01 10:00:00', :k, '{}')"
+                    ),
+                    {"s": sid, "q": seq, "t": t, "k": k},
+                )
+    engine.dispose()
+    db = open_database(url)
+    try:
+        with db.engine.connect() as c:
+            rows = c.execute(
+                text("SELECT id, status, duration_s, stop_s FROM study_sessions ORDER BY id")
+            ).all()
+        assert [tuple(r) for r in rows] == [
+            (1, "completed", pytest.approx(18.55), pytest.approx(21.06)),
+            (2, "incomplete", None, pytest.approx(9.5)),
+        ]
+    finally:
+        db.close()

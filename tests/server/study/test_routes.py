@@ -118,3 +118,35 @@ def test_without_accounts_or_store_the_api_says_so(db: Database) -> None:
         _login(c, "otto")
         r = c.get("/api/participants")
     assert r.status_code == 503 and "not enabled" in r.json()["detail"]
+
+
+def test_undo_notes_and_participant_edits_over_rest(
+    app: object, client: TestClient, clock: FakeClock
+) -> None:
+    pid = client.post("/api/participants", json={"code": "P01", "seed": 3}).json()["id"]
+    r = client.patch(f"/api/participants/{pid}", json={"notes": "left-handed"})
+    assert r.status_code == 200 and r.json()["notes"] == "left-handed"
+    assert client.patch(f"/api/participants/{pid}", json={"code": "no way!"}).status_code == 422
+    assert client.patch(f"/api/participants/{pid}", json={"seed": 4}).status_code == 422
+    sid = client.post("/api/sessions", json={"participant_id": pid}).json()["id"]
+    assert client.post(f"/api/sessions/{sid}/undo").status_code == 409
+    clock.advance(2.0)
+    client.post(f"/api/sessions/{sid}/mark")
+    r = client.post(f"/api/sessions/{sid}/undo")
+    assert r.status_code == 200 and r.json()["marks"] == 0 and r.json()["splits"] == []
+    err = client.post(f"/api/sessions/{sid}/counting-error", json={"note": "85"}).json()
+    seq = err["counting_error_list"][0]["seq"]
+    r = client.put(f"/api/sessions/{sid}/counting-errors/{seq}/note", json={"note": "85, 81"})
+    assert r.status_code == 200 and r.json()["counting_error_list"][0]["note"] == "85, 81"
+    r = client.put(f"/api/sessions/{sid}/counting-errors/0/note", json={"note": "x"})
+    assert r.status_code == 404
+    r = client.post(f"/api/sessions/{sid}/stop")
+    assert r.json()["status"] == "incomplete" and r.json()["duration_s"] is None
+    assert client.post(f"/api/sessions/{sid}/redo").status_code == 201
+    with TestClient(app) as c:  # type: ignore[arg-type]
+        _login(c, "otto")
+        assert c.patch(f"/api/participants/{pid}", json={"notes": ""}).status_code == 403
+        assert (
+            c.put(f"/api/sessions/{sid}/counting-errors/{seq}/note", json={"note": ""}).status_code
+            == 403
+        )
