@@ -2,8 +2,8 @@
 
 Adds ``study_sessions.stop_s`` and rewrites the ``completed`` sessions of an existing
 database: ``stop_s`` gets the old ``duration_s`` (the time of Stop), ``duration_s``
-becomes the session time of the sixth mark, and a completed session with fewer than six marks becomes
-``incomplete`` with no time, so it no longer counts in the results.
+becomes the session time of the sixth mark, and a completed session with fewer than six
+marks becomes ``incomplete`` with no time, so it no longer counts in the results.
 
 Revision ID: 0003_sixth_mark
 Revises: 0002_auth

@@ -167,7 +167,7 @@ def test_undo_cancels_the_newest_mark_or_counting_error_and_deletes_nothing(
     p = service.create_participant(ParticipantCreate(code="P01", seed=1))
     s = service.start_next(p.id)
     assert s.can_undo is False
-    with pytest.raises(Conflict, match="nothing|no mark"):
+    with pytest.raises(Conflict, match="no mark or counting error"):
         service.undo(s.id)
     clock.advance(2.0)
     service.mark(s.id)
