@@ -294,3 +294,143 @@ def test_observer_sees_the_dashboard_read_only(page: Any, served: StudyServed) -
         expect(tid(page, b)).to_be_disabled()
     page.keyboard.press("s")
     assert served.api().get("/api/sessions/current").json() is None
+
+
+def test_session_time_is_the_sixth_mark_and_undo_keeps_the_record(
+    page: Any, served: StudyServed
+) -> None:
+    """Issue items 3 and 4: a mistaken mark and a counting error are undone (as undo
+    events), the session's time is the sixth mark however late Stop comes, and Table III
+    uses that time."""
+    from playwright.sync_api import expect
+
+    pid = served.api().post("/api/participants", json={"code": "P01"}).json()["id"]
+    sign_in(page, served.url, "clara", f"/dashboard.html?participant={pid}")
+    expect(tid(page, "schedule")).to_be_visible(timeout=TIMEOUT_MS)
+    tid(page, "start-next").click()
+    panel = tid(page, "run-panel")
+    expect(panel).to_have_attribute("data-status", "running", timeout=TIMEOUT_MS)
+    sid = int(panel.get_attribute("data-session-id") or 0)
+    expect(tid(page, "btn-undo")).to_be_disabled()
+
+    served.clock.advance(3.0)
+    page.keyboard.press("Enter")
+    expect(tid(page, "run-instruction")).to_have_attribute("data-action", "1", timeout=TIMEOUT_MS)
+    page.keyboard.press("Enter")  # a mistaken second mark
+    expect(tid(page, "run-instruction")).to_have_attribute("data-action", "2", timeout=TIMEOUT_MS)
+    page.keyboard.press("c")
+    expect(tid(page, "run-counting-errors")).to_have_text("1", timeout=TIMEOUT_MS)
+    # A note on the counting error, typed while the session runs.
+    note = tid(page, "run-error-note-0")
+    note.fill("said 85 after 87")
+    note.press("Enter")
+    expect(note).to_have_attribute("data-saved", "true", timeout=TIMEOUT_MS)
+    page.keyboard.press("u")  # the counting error first (the newest)
+    expect(tid(page, "run-counting-errors")).to_have_text("0", timeout=TIMEOUT_MS)
+    tid(page, "btn-undo").click()  # then the mistaken mark
+    expect(tid(page, "run-instruction")).to_have_attribute("data-action", "1", timeout=TIMEOUT_MS)
+    expect(tid(page, "run-action")).to_have_text("2 of 6")
+    expect(tid(page, "run-splits").locator("li")).to_have_count(1)
+
+    for n in range(2, 7):
+        served.clock.advance(3.0)
+        page.keyboard.press("Enter")
+        expect(tid(page, "run-instruction")).to_have_attribute(
+            "data-action", str(n), timeout=TIMEOUT_MS
+        )
+    sixth = served.api().get(f"/api/sessions/{sid}").json()["splits"][5]["t"]
+    served.clock.advance(4.0)  # the clinician is slow to press Stop
+    page.keyboard.press("s")
+    expect(panel).to_have_attribute("data-status", "completed", timeout=TIMEOUT_MS)
+    got = served.api().get(f"/api/sessions/{sid}").json()
+    assert got["duration_s"] == pytest.approx(sixth)
+    assert got["stop_s"] >= sixth + 4.0
+    kinds = [e["kind"] for e in got["events"]]
+    assert kinds.count("mark") == 7 and kinds.count("undo") == 2
+    assert kinds.count("counting_error") == 1 and kinds.count("note") == 1
+    expect(tid(page, "run-timer")).to_have_text(clock_text(sixth))
+    row = tid(page, "session-row-0")
+    expect(row.get_by_test_id("session-time")).to_have_text(f"{sixth:.1f} s")
+    rows = served.api().get("/api/results").json()["participants"][0]
+    mode = got["mode"]
+    assert rows[mode]["times_s"] == [pytest.approx(sixth)]
+
+
+def clock_text(s: float) -> str:
+    m = int(s // 60)
+    return f"{m}:{s - 60 * m:04.1f}"
+
+
+def test_early_stop_is_incomplete_and_a_completed_session_can_be_redone(
+    page: Any, served: StudyServed
+) -> None:
+    """Issue item 4: a session stopped with fewer than six marks asks first, then is
+    incomplete and out of the results; a completed one is redone from the schedule."""
+    from playwright.sync_api import expect
+
+    study, clock = served.study, served.clock
+    pid = study.create_participant(ParticipantCreate(code="P01", seed=1)).id
+    done = run_session(study, clock, pid, 20.0)
+    sign_in(page, served.url, "clara", f"/dashboard.html?participant={pid}")
+    expect(tid(page, "session-row-0")).to_have_attribute(
+        "data-status", "completed", timeout=TIMEOUT_MS
+    )
+    tid(page, "start-next").click()
+    panel = tid(page, "run-panel")
+    expect(panel).to_have_attribute("data-status", "running", timeout=TIMEOUT_MS)
+    sid = int(panel.get_attribute("data-session-id") or 0)
+    page.keyboard.press("Enter")
+    expect(tid(page, "run-instruction")).to_have_attribute("data-action", "1", timeout=TIMEOUT_MS)
+    page.keyboard.press("s")  # one of six marks: the page asks first
+    expect(tid(page, "btn-startstop")).to_have_attribute("data-confirm", "true")
+    expect(tid(page, "dash-status")).to_contain_text("incomplete")
+    assert served.api().get(f"/api/sessions/{sid}").json()["status"] == "running"
+    page.keyboard.press("s")
+    expect(panel).to_have_attribute("data-status", "incomplete", timeout=TIMEOUT_MS)
+    expect(tid(page, "session-row-1")).to_have_attribute("data-status", "incomplete")
+    expect(tid(page, f"participant-row-{pid}").get_by_test_id("participant-state")).to_have_text(
+        "incomplete"
+    )
+    res = served.api().get("/api/results").json()["participants"][0]
+    assert res["shared"]["n"] + res["manual"]["n"] == 1
+
+    # Redo the incomplete one (at once) and the completed one (after a confirmation).
+    tid(page, f"redo-{sid}").click()
+    expect(tid(page, "session-row-1-1")).to_have_attribute(
+        "data-status", "scheduled", timeout=TIMEOUT_MS
+    )
+    tid(page, f"redo-{done}").click()
+    expect(tid(page, f"redo-{done}")).to_have_text("Confirm redo")
+    assert served.api().get(f"/api/sessions/{done}").json()["status"] == "completed"
+    tid(page, f"redo-{done}").click()
+    expect(tid(page, "session-row-0")).to_have_attribute(
+        "data-status", "redone", timeout=TIMEOUT_MS
+    )
+    expect(tid(page, "session-row-0-1")).to_have_attribute("data-status", "scheduled")
+    res = served.api().get("/api/results").json()["participants"][0]
+    assert res["shared"]["n"] + res["manual"]["n"] == 0
+
+
+def test_participants_are_edited_and_the_schedule_names_the_objects(
+    page: Any, served: StudyServed
+) -> None:
+    from playwright.sync_api import expect
+
+    api = served.api()
+    pid = api.post("/api/participants", json={"code": "P01", "notes": "x"}).json()["id"]
+    sign_in(page, served.url, "clara", f"/dashboard.html?participant={pid}")
+    expect(tid(page, "edit-participant-code")).to_have_value("P01", timeout=TIMEOUT_MS)
+    tid(page, "edit-participant-code").fill("P01a")
+    tid(page, "edit-participant-notes").fill("left-handed; glasses")
+    tid(page, "edit-participant-save").click()
+    expect(tid(page, f"participant-row-{pid}").get_by_test_id("participant-code")).to_have_text(
+        "P01a", timeout=TIMEOUT_MS
+    )
+    got = api.get(f"/api/participants/{pid}").json()
+    assert got["code"] == "P01a" and got["notes"] == "left-handed; glasses"
+    first = got["schedule"][0]
+    expect(tid(page, "session-row-0").get_by_test_id("session-layout")).to_have_text(
+        " · ".join(first["near_row"])
+    )
+    assert sorted(first["near_row"]) == ["bottle", "box", "mug"]
+    expect(tid(page, "schedule-legend")).to_contain_text("N1, N2, N3")

@@ -1,10 +1,10 @@
 // The study REST API (docs/study.md) as typed calls, and the protocol facts the
 // screens show: six grasp-and-place actions per session, instructions, progress.
 
-import { get, post } from "./http";
+import { get, post, request } from "./http";
 
 export type Mode = "shared" | "manual";
-export type SessionStatus = "scheduled" | "running" | "completed" | "interrupted" | "redone";
+export type SessionStatus = "scheduled" | "running" | "completed" | "incomplete" | "interrupted" | "redone";
 
 export interface SessionEvent {
   seq: number;
@@ -33,6 +33,12 @@ export interface Split {
   split_s: number;
 }
 
+export interface CountingError {
+  seq: number;
+  t: number;
+  note: string;
+}
+
 /** A session as the list endpoints give it (``SessionSummary``). */
 export interface StudySession {
   id: number;
@@ -43,11 +49,16 @@ export interface StudySession {
   set_index: number;
   /** permutation[k]: the near-row column (0..2) object k starts on. */
   permutation: number[];
+  /** The objects on the near-row marks N1 N2 N3 (left to right) at the start. */
+  near_row: string[];
   start_number: number;
   status: SessionStatus;
   started_at: string | null;
   stopped_at: string | null;
+  /** The session's time: session time of the sixth mark (null unless completed). */
   duration_s: number | null;
+  /** Session time when Stop was pressed. */
+  stop_s: number | null;
   counting_errors: number;
   marks: number;
 }
@@ -57,7 +68,12 @@ export interface SessionDetail extends StudySession {
   participant_code: string;
   /** null when all six actions are marked. */
   instruction: ServerInstruction | null;
+  /** The live marks (undone ones left out). */
   splits: Split[];
+  /** Counting errors that are not undone, with their newest note. */
+  counting_error_list: CountingError[];
+  /** Running, with a mark or counting error to undo. */
+  can_undo: boolean;
   events: SessionEvent[];
   /** The first numbers of the dual task. */
   counting: number[];
@@ -115,6 +131,7 @@ export const ACTIONS_PER_SESSION = 6;
 /** The instruction text to show for a session (the server decides the order). */
 export function instructionText(s: SessionDetail): string {
   if (s.status === "scheduled") return "Not started.";
+  if (s.status === "incomplete") return "Session stopped before the sixth action: it does not count (redo it).";
   if (s.status !== "running") return `Session ${s.status}.`;
   return s.instruction?.text ?? "All six actions done: stop the session.";
 }
@@ -126,6 +143,8 @@ export interface Progress {
   next: StudySession | null;
   running: StudySession | null;
   interrupted: StudySession[];
+  /** Stopped before the sixth mark: not counted until redone. */
+  incomplete: StudySession[];
 }
 
 /** Counts completed sessions and finds the next one to run (lowest scheduled ordinal). */
@@ -142,6 +161,7 @@ export function progress(sessions: readonly StudySession[]): Progress {
     next: scheduled[0] ?? null,
     running: live.find((s) => s.status === "running") ?? null,
     interrupted: live.filter((s) => s.status === "interrupted"),
+    incomplete: live.filter((s) => s.status === "incomplete"),
   };
 }
 
@@ -158,6 +178,8 @@ export const api = {
   participant: (id: number): Promise<ParticipantDetail> => get<ParticipantDetail>(`/api/participants/${id}`),
   addParticipant: (code: string, notes: string): Promise<ParticipantDetail> =>
     post<ParticipantDetail>("/api/participants", { code, notes }),
+  editParticipant: (id: number, patch: { code?: string; notes?: string }): Promise<ParticipantDetail> =>
+    request<ParticipantDetail>("PATCH", `/api/participants/${id}`, patch),
   startSession: (participantId: number): Promise<SessionDetail> =>
     post<SessionDetail>("/api/sessions", { participant_id: participantId }),
   session: (id: number): Promise<SessionDetail> => get<SessionDetail>(`/api/sessions/${id}`),
@@ -165,6 +187,9 @@ export const api = {
   current: (): Promise<SessionDetail | null> => get<SessionDetail | null>("/api/sessions/current"),
   mark: (id: number): Promise<SessionDetail> => post<SessionDetail>(`/api/sessions/${id}/mark`),
   stop: (id: number): Promise<SessionDetail> => post<SessionDetail>(`/api/sessions/${id}/stop`),
+  undo: (id: number): Promise<SessionDetail> => post<SessionDetail>(`/api/sessions/${id}/undo`),
+  setNote: (id: number, seq: number, note: string): Promise<SessionDetail> =>
+    request<SessionDetail>("PUT", `/api/sessions/${id}/counting-errors/${seq}/note`, { note }),
   countingError: (id: number, note = ""): Promise<SessionDetail> =>
     post<SessionDetail>(`/api/sessions/${id}/counting-error`, { note }),
   resume: (id: number): Promise<SessionDetail> => post<SessionDetail>(`/api/sessions/${id}/resume`),

@@ -22,11 +22,13 @@ function num(d: Record<string, unknown>, ...keys: string[]): number | null {
   return null;
 }
 
-/** Pull the estimate samples and mark times out of a session's events. */
+/** Pull the estimate samples and the live mark times out of a session's events. */
 export function traceData(events: readonly SessionEvent[]): TraceData {
   const out: TraceData = { t: [], p: [], entropy: [], mi: [], du: [], marks: [] };
+  // An undo event cancels the mark it names (the mark stays in the record).
+  const undone = new Set(events.filter((e) => e.kind === "undo").map((e) => e.data["undoes"]));
   for (const e of [...events].sort((a, b) => a.seq - b.seq)) {
-    if (e.kind === "mark") out.marks.push(e.t);
+    if (e.kind === "mark" && !undone.has(e.seq)) out.marks.push(e.t);
     if (e.kind !== "estimate") continue;
     out.t.push(e.t);
     out.p.push(num(e.data, "p_calibrated", "p"));

@@ -9,7 +9,7 @@ import { canRunStudy, getMe, renderNav } from "../common/auth";
 import type { Me } from "../common/auth";
 import { button, el, typing } from "../common/el";
 import { ACTIONS_PER_SESSION, SESSIONS_PER_MODE, api, clock, instructionText, progress } from "../common/study";
-import type { Mode, ParticipantDetail, Results, SessionDetail } from "../common/study";
+import type { Mode, ParticipantDetail, Results, SessionDetail, StudySession } from "../common/study";
 import { DetailTrace, traceData } from "./detail";
 import { renderBars } from "./plot";
 import type { BarGroup } from "./plot";
@@ -30,11 +30,22 @@ function wallMs(iso: string): number {
  * resumed session continues from its last one), so count on from the newest event.
  */
 function elapsed(s: SessionDetail): number | null {
-  if (s.status !== "running") return s.duration_s;
+  // The task ends with the sixth mark: that is the session's time, whenever Stop comes.
+  const sixth = s.splits[ACTIONS_PER_SESSION - 1];
+  if (sixth !== undefined) return sixth.t;
+  if (s.status !== "running") return s.duration_s ?? s.stop_s;
   let last: { t: number; wall?: string } | null = null;
   for (const e of s.events) if (e.wall !== undefined && (last === null || e.t >= last.t)) last = e;
   if (last?.wall !== undefined) return Math.max(0, last.t + (Date.now() - wallMs(last.wall)) / 1000);
   return s.started_at === null ? null : Math.max(0, (Date.now() - wallMs(s.started_at)) / 1000);
+}
+
+/** How long a two-step action (stop early, redo a completed session) stays armed. */
+const CONFIRM_MS = 5000;
+
+function sessionTime(s: StudySession): string {
+  if (s.duration_s !== null) return `${s.duration_s.toFixed(1)} s`;
+  return s.status === "incomplete" ? "–" : "";
 }
 
 function splitItems(times: readonly number[], testid: string): HTMLElement[] {
@@ -49,6 +60,11 @@ class Dashboard {
   private selected: ParticipantDetail | null = null;
   private running: SessionDetail | null = null;
   private busy = false;
+  /** Stop pressed with fewer than six marks: a second press within CONFIRM_MS stops. */
+  private stopArmedUntil = 0;
+  /** Session id whose redo was asked for once (a second click confirms). */
+  private redoArmed: { id: number; until: number } | null = null;
+  private errorsKey = "";
   private readonly status = byTestId("dash-status");
   private readonly trace = new DetailTrace(byTestId("detail-trace"));
 
@@ -57,7 +73,7 @@ class Dashboard {
     renderNav(byTestId("nav"), "dashboard", this.me);
     const allowed = canRunStudy(this.me);
     document.body.dataset["canRun"] = String(allowed);
-    for (const id of ["add-participant-submit", "start-next", "btn-mark", "btn-startstop", "btn-counting-error"]) {
+    for (const id of ["add-participant-submit", "edit-participant-save", "start-next", "btn-mark", "btn-startstop", "btn-counting-error", "btn-undo"]) {
       byTestId<HTMLButtonElement>(id).disabled = !allowed;
     }
     this.wire();
@@ -81,8 +97,11 @@ class Dashboard {
   private act(what: string, f: () => Promise<void>): void {
     if (this.busy) return;
     this.busy = true;
+    const before = this.status.textContent;
     f()
-      .then(() => this.say(""))
+      .then(() => {
+        if (this.status.textContent === before) this.say("");
+      })
       .catch((e: unknown) => this.say(`${what}: ${e instanceof Error ? e.message : String(e)}`, true))
       .finally(() => {
         this.busy = false;
@@ -106,6 +125,28 @@ class Dashboard {
         await this.loadParticipants();
         await this.select(p.id);
       });
+    });
+    const edit = byTestId<HTMLFormElement>("edit-participant-form");
+    edit.addEventListener("submit", (ev) => {
+      ev.preventDefault();
+      const p = this.selected;
+      if (p === null) return;
+      const code = byTestId<HTMLInputElement>("edit-participant-code").value.trim();
+      const notes = byTestId<HTMLInputElement>("edit-participant-notes").value.trim();
+      if (code === "") {
+        this.say("A participant needs a code.", true);
+        return;
+      }
+      this.act("edit participant", async () => {
+        await api.editParticipant(p.id, { code, notes });
+        await this.loadParticipants();
+        await this.select(p.id);
+        this.say(`Saved ${code}.`);
+      });
+    });
+    byTestId("btn-undo").addEventListener("click", (ev) => {
+      (ev.currentTarget as HTMLElement).blur();
+      this.undo();
     });
     byTestId("start-next").addEventListener("click", (ev) => {
       (ev.currentTarget as HTMLElement).blur();
@@ -137,6 +178,9 @@ class Dashboard {
       } else if (ev.key === "c" || ev.key === "C") {
         ev.preventDefault();
         this.countingError();
+      } else if (ev.key === "u" || ev.key === "U") {
+        ev.preventDefault();
+        this.undo();
       }
     });
   }
@@ -157,6 +201,24 @@ class Dashboard {
   private startStop(): void {
     if (this.running !== null && this.running.status === "running") {
       const id = this.running.id;
+      const marks = this.running.marks;
+      const btn = byTestId("btn-startstop");
+      if (marks < ACTIONS_PER_SESSION && Date.now() > this.stopArmedUntil) {
+        // Stopping early makes the session incomplete: ask once more.
+        this.stopArmedUntil = Date.now() + CONFIRM_MS;
+        setData(btn, "confirm", "true");
+        this.say(
+          `Only ${marks} of ${ACTIONS_PER_SESSION} actions are marked: stopping now leaves the session incomplete ` +
+            `(it does not count; redo it). Press Stop (S) again to stop.`,
+          true,
+        );
+        window.setTimeout(() => {
+          if (Date.now() >= this.stopArmedUntil) setData(btn, "confirm", "false");
+        }, CONFIRM_MS + 50);
+        return;
+      }
+      this.stopArmedUntil = 0;
+      setData(btn, "confirm", "false");
       this.act("stop session", async () => {
         this.running = await api.stop(id);
         await this.afterSessionChange();
@@ -177,6 +239,15 @@ class Dashboard {
       this.running = await api.mark(s.id);
       if (this.running.status !== "running") await this.afterSessionChange();
       else this.renderRun();
+    });
+  }
+
+  private undo(): void {
+    const s = this.running;
+    if (s === null || s.status !== "running" || !s.can_undo) return;
+    this.act("undo", async () => {
+      this.running = await api.undo(s.id);
+      this.renderRun();
     });
   }
 
@@ -228,7 +299,16 @@ class Dashboard {
     body.replaceChildren(
       ...this.participants.map((p) => {
         const prog = progress(p.schedule);
-        const state = prog.running !== null ? "running" : prog.interrupted.length > 0 ? "interrupted" : prog.next === null ? "finished" : "";
+        const state =
+          prog.running !== null
+            ? "running"
+            : prog.interrupted.length > 0
+              ? "interrupted"
+              : prog.incomplete.length > 0
+                ? "incomplete"
+                : prog.next === null
+                  ? "finished"
+                  : "";
         const order = p.first_mode === "shared" ? "shared → manual" : "manual → shared";
         const tr = el(
           "tr",
@@ -275,6 +355,14 @@ class Dashboard {
     const sessions = p.schedule;
     const prog = progress(sessions);
     setText(byTestId("schedule-title"), `${p.code} · ${p.first_mode} first`);
+    const codeIn = byTestId<HTMLInputElement>("edit-participant-code");
+    const notesIn = byTestId<HTMLInputElement>("edit-participant-notes");
+    const form = byTestId("edit-participant-form");
+    if (form.dataset["participant"] !== String(p.id) || !form.contains(document.activeElement)) {
+      codeIn.value = p.code;
+      notesIn.value = p.notes;
+      form.dataset["participant"] = String(p.id);
+    }
     setText(
       byTestId("schedule-progress"),
       `${prog.done} of ${prog.total} done (shared ${prog.byMode.shared}/12, manual ${prog.byMode.manual}/12)` +
@@ -295,13 +383,10 @@ class Dashboard {
                 await this.afterSessionChange();
               }),
             ),
-            button(`redo-${s.id}`, "Redo", () =>
-              this.act("redo", async () => {
-                await api.redo(s.id);
-                await this.afterSessionChange();
-              }),
-            ),
           );
+        }
+        if ((s.status === "interrupted" || s.status === "incomplete" || s.status === "completed") && allowed) {
+          actions.append(this.redoButton(s));
         }
         if (s.status !== "scheduled") {
           actions.append(button(`detail-${s.id}`, "Detail", () => this.act("session detail", () => this.showDetail(s.id))));
@@ -312,10 +397,14 @@ class Dashboard {
           el("td", { text: String(s.ordinal + 1) }),
           el("td", { cls: `mode-${s.mode}`, text: s.mode }),
           el("td", { text: String(s.set_index + 1) }),
-          el("td", { text: s.permutation.map((c) => c + 1).join(" ") }),
+          el("td", { testid: "session-layout", text: s.near_row.join(" · ") }),
           el("td", { text: String(s.start_number) }),
           el("td", { testid: "session-status", cls: `st-${s.status}`, text: s.status }),
-          el("td", { text: s.duration_s === null ? "" : `${s.duration_s.toFixed(1)} s` }),
+          el("td", {
+            testid: "session-time",
+            text: sessionTime(s),
+            ...(s.stop_s === null ? {} : { title: `Stop pressed at ${s.stop_s.toFixed(1)} s` }),
+          }),
           el("td", { text: s.status === "scheduled" ? "" : String(s.counting_errors) }),
           actions,
         );
@@ -324,6 +413,54 @@ class Dashboard {
         return tr;
       }),
     );
+  }
+
+  /** Redo: interrupted and incomplete sessions at once; a completed one (its time
+   *  would leave the results) only after a second click. */
+  private redoButton(s: StudySession): HTMLButtonElement {
+    const armed = this.redoArmed !== null && this.redoArmed.id === s.id && Date.now() < this.redoArmed.until;
+    const b = button(`redo-${s.id}`, armed ? "Confirm redo" : "Redo", () => {
+      if (s.status === "completed" && !(this.redoArmed?.id === s.id && Date.now() < this.redoArmed.until)) {
+        this.redoArmed = { id: s.id, until: Date.now() + CONFIRM_MS };
+        b.textContent = "Confirm redo";
+        setData(b, "confirm", "true");
+        this.say(`Redo #${s.ordinal + 1}? Its ${sessionTime(s)} leaves the results; click "Confirm redo".`, true);
+        return;
+      }
+      this.redoArmed = null;
+      this.act("redo", async () => {
+        const fresh = await api.redo(s.id);
+        await this.afterSessionChange();
+        this.say(`#${s.ordinal + 1} is scheduled again (attempt ${fresh.attempt + 1}).`);
+      });
+    });
+    if (armed) setData(b, "confirm", "true");
+    return b;
+  }
+
+  /** Counting errors with an editable note each (saved on change). */
+  private errorItems(s: SessionDetail, testid: string): HTMLElement[] {
+    const allowed = canRunStudy(this.me);
+    return s.counting_error_list.map((e, i) => {
+      const input = el("input", { testid: `${testid}-note-${i}` });
+      input.value = e.note;
+      input.placeholder = "note, e.g. said 85 after 87";
+      input.maxLength = 500;
+      input.disabled = !allowed;
+      input.addEventListener("keydown", (ev) => {
+        if (ev.key === "Enter") input.blur();
+      });
+      input.addEventListener("change", () => {
+        const note = input.value.trim();
+        this.act("counting-error note", async () => {
+          const got = await api.setNote(s.id, e.seq, note);
+          if (this.running?.id === got.id) this.running = got;
+          setData(input, "saved", "true");
+          this.say("Note saved.");
+        });
+      });
+      return el("li", { testid: `${testid}-${i}` }, `counting error at ${clock(e.t)} `, input);
+    });
   }
 
   private renderRun(): void {
@@ -347,6 +484,17 @@ class Dashboard {
     setText(byTestId("run-action"), s.status === "running" ? `${Math.min(s.marks + 1, ACTIONS_PER_SESSION)} of ${ACTIONS_PER_SESSION}` : "–");
     setText(byTestId("run-start-number"), String(s.start_number));
     setText(byTestId("run-counting-errors"), String(s.counting_errors));
+    byTestId<HTMLButtonElement>("btn-undo").disabled = !canRunStudy(this.me) || !s.can_undo;
+    setText(
+      byTestId("run-timer-note"),
+      s.splits.length >= ACTIONS_PER_SESSION ? "· stopped at the sixth mark" : "",
+    );
+    const errKey = `${s.id}:${s.counting_error_list.map((e) => e.seq).join(",")}`;
+    const errs = byTestId("run-errors");
+    if (errKey !== this.errorsKey && !errs.contains(document.activeElement)) {
+      this.errorsKey = errKey;
+      errs.replaceChildren(...this.errorItems(s, "run-error"));
+    }
     const marks = byTestId<HTMLButtonElement>("btn-mark");
     marks.disabled = !canRunStudy(this.me) || s.status !== "running" || s.marks >= ACTIONS_PER_SESSION;
     byTestId<HTMLButtonElement>("btn-counting-error").disabled = !canRunStudy(this.me) || s.status !== "running";
@@ -373,7 +521,8 @@ class Dashboard {
       ["status", s.status],
       ["attempt", String(s.attempt + 1)],
       ["start number", String(s.start_number)],
-      ["duration", s.duration_s === null ? "–" : `${s.duration_s.toFixed(2)} s`],
+      ["time", s.duration_s === null ? "–" : `${s.duration_s.toFixed(2)} s`],
+      ["stopped at", s.stop_s === null ? "–" : `${s.stop_s.toFixed(2)} s`],
       ["marks", `${s.marks} / ${ACTIONS_PER_SESSION}`],
       ["counting errors", String(s.counting_errors)],
       ["events", String(s.events.length)],
@@ -384,7 +533,9 @@ class Dashboard {
     const d = traceData(s.events);
     this.trace.show(d);
     byTestId("detail-no-trace").hidden = d.t.length > 0;
-    byTestId("detail-marks").replaceChildren(...splitItems(d.marks.length > 0 ? d.marks : markTimes(s), "detail-mark"));
+    // The live marks (an undone mark is not drawn as one).
+    byTestId("detail-marks").replaceChildren(...splitItems(markTimes(s), "detail-mark"));
+    byTestId("detail-errors").replaceChildren(...this.errorItems(s, "detail-error"));
     const url = new URL(window.location.href);
     url.searchParams.set("session", String(id));
     window.history.replaceState(null, "", url);
