@@ -46,6 +46,7 @@ from server.protocol import (
     SettingsUpdate,
     StopRun,
     TargetInfo,
+    ViewPreset,
 )
 from server.settings import ConsoleConfig
 from server.telemetry import NO_REACH, Snapshot, TelemetryHub, snapshot_hub
@@ -305,6 +306,7 @@ class Console:
         # each tick / on the server thread for each control message; must not block.
         self.tick_listeners: list[Callable[[Snapshot], None]] = []
         self.control_listeners: list[Callable[[AnyControl], None]] = []
+        self._estop = False  # set by an estop control message, cleared by rearm
         self.viser_url: str | None = None
         self.viser_port: int | None = None
         self._views: list[Any] = []
@@ -367,6 +369,11 @@ class Console:
             viser_url=self.viser_url,
             viser_port=self.viser_port,
             camera=True,
+            view_presets=[
+                ViewPreset(name=name, position=list(pos), look_at=list(at))
+                for v in self._views
+                for name, (pos, at) in getattr(v, "camera_presets", {}).items()
+            ],
         )
 
     def get_settings(self) -> Settings:
@@ -410,10 +417,20 @@ class Console:
                 listener(msg)
             except Exception:
                 log.exception("control listener %r failed", listener)
-        if isinstance(msg, KeyDown | KeyUp):
+        if isinstance(msg, KeyDown) and self._estop:
+            err = "emergency stop is on: re-arm before moving the arm"
+        elif isinstance(msg, KeyDown | KeyUp):
             self.loop.submit(InputEvent(kind=msg.type, key=msg.key, t=self._clock()))
         elif msg.type in ("heartbeat", "release_all"):
             self.loop.submit(InputEvent(kind=msg.type, t=self._clock()))
+        elif msg.type in ("estop", "rearm"):
+            self._estop = msg.type == "estop"
+            self.loop.submit(InputEvent(kind=msg.type, t=self._clock()))
+            if self._estop and self.director is not None:
+                self.director.request(StopRun(type="stop_run"))
+            log.warning("emergency stop %s", "ON" if self._estop else "released (re-armed)")
+        elif self._estop and msg.type != "stop_run":
+            err = "emergency stop is on: re-arm before moving the arm"
         elif isinstance(msg, SelectTarget | ScriptedRun | StopRun):
             if self.director is None:
                 err = "reaches are simulated; start the console with --devices sim"

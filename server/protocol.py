@@ -55,6 +55,9 @@ class Autonomy(_Wire):
     state: AutonomyStateName
     suspended_until: float | None = Field(description="server time when suspension ends")
     reason: str | None
+    estop: bool = Field(
+        default=False, description="emergency stop on: nothing moves until a rearm message"
+    )
 
 
 class Wrist(_Wire):
@@ -125,6 +128,14 @@ class TargetInfo(_Wire):
     grasp_angle_deg: float
 
 
+class ViewPreset(_Wire):
+    """A camera viewpoint of the 3-D view (world metres, z up)."""
+
+    name: str
+    position: list[float] = Field(min_length=3, max_length=3)
+    look_at: list[float] = Field(min_length=3, max_length=3)
+
+
 class HelloMessage(_Wire):
     """First message on ``/ws/telemetry``: what the client needs before the first tick."""
 
@@ -141,6 +152,10 @@ class HelloMessage(_Wire):
         "that also works from other machines",
     )
     camera: bool = Field(description="whether /ws/camera serves frames")
+    view_presets: list[ViewPreset] = Field(
+        default_factory=list,
+        description="camera viewpoints of the 3-D view, the default first",
+    )
 
 
 # --------------------------------------------------------------------------- control
@@ -194,7 +209,31 @@ class StopRun(_Wire):
     type: Literal["stop_run"]
 
 
-AnyControl = KeyDown | KeyUp | Heartbeat | ReleaseAll | SelectTarget | ScriptedRun | StopRun
+class EmergencyStop(_Wire):
+    """Stop all motion now: keys released, the wrist held where it is, demo reaches
+    stopped, keys and autonomy refused until :class:`Rearm`. Accepted from any user who
+    may control, with or without the control lease."""
+
+    type: Literal["estop"]
+
+
+class Rearm(_Wire):
+    """End an emergency stop: manual keys work again and autonomy may act."""
+
+    type: Literal["rearm"]
+
+
+AnyControl = (
+    KeyDown
+    | KeyUp
+    | Heartbeat
+    | ReleaseAll
+    | SelectTarget
+    | ScriptedRun
+    | StopRun
+    | EmergencyStop
+    | Rearm
+)
 
 ControlMessage = Annotated[AnyControl, Field(discriminator="type")]
 """Any message a client may send on ``/ws/control``."""
@@ -271,6 +310,7 @@ WIRE_MODELS: tuple[type[BaseModel], ...] = (
     TargetInfo,
     Settings,
     SettingsUpdate,
+    ViewPreset,
     HelloMessage,
     KeyDown,
     KeyUp,
@@ -279,6 +319,8 @@ WIRE_MODELS: tuple[type[BaseModel], ...] = (
     SelectTarget,
     ScriptedRun,
     StopRun,
+    EmergencyStop,
+    Rearm,
     ControlAck,
     Health,
     ErrorMessage,
@@ -294,7 +336,17 @@ WIRE_ALIASES: dict[str, Any] = {
 
 #: Union type aliases exported to TypeScript: name → member models.
 WIRE_UNIONS: dict[str, tuple[type[BaseModel], ...]] = {
-    "ControlMessage": (KeyDown, KeyUp, Heartbeat, ReleaseAll, SelectTarget, ScriptedRun, StopRun),
+    "ControlMessage": (
+        KeyDown,
+        KeyUp,
+        Heartbeat,
+        ReleaseAll,
+        SelectTarget,
+        ScriptedRun,
+        StopRun,
+        EmergencyStop,
+        Rearm,
+    ),
     "ServerMessage": (HelloMessage, TelemetryMessage, ErrorMessage),
     "ControlReply": (ControlAck, ErrorMessage),
 }

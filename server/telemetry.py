@@ -385,6 +385,7 @@ def telemetry_message(snap: Snapshot, seq: int) -> TelemetryMessage:
             state=_state_name(tick.autonomy.state),
             suspended_until=_finite(tick.autonomy.suspended_until),
             reason=tick.autonomy.reason or None,
+            estop=bool(getattr(tick.autonomy, "estop", False)),
         ),
         wrist=Wrist(
             commanded_deg=float(tick.command.wrist_deg),

@@ -10,6 +10,13 @@ from the telemetry hub at a capped rate on its own thread, never from the contro
 * the predicted target gets a halo whose opacity is its calibrated probability, green
   when it is at or above θ (autonomy may act), amber below.
 
+The view opens framed on the arm and the targets (:data:`CAMERA_PRESETS` ``overview``,
+also what Viser's "reset view" returns to); the console page offers the presets as
+buttons (it reloads its iframe with Viser's ``initialCameraPosition`` /
+``initialCameraLookAt`` URL parameters, so a preset moves only that viewer's camera).
+Viser's own control panel is minimized and its logo and share button hidden: the
+console shows the same numbers.
+
 Offline: the pinned viser wheel ships its web client prebuilt and, installed
 non-editable, only checks that the build exists; :func:`check_viser_client` refuses to
 start when viser would try to build (and download) its client instead.
@@ -40,6 +47,21 @@ FOREARM_LENGTH = 0.26
 FOREARM_RADIUS = 0.035
 HALO_OK = (40, 200, 90)
 HALO_LOW = (255, 170, 0)
+
+
+# --------------------------------------------------------------------------- viewpoints
+
+#: Camera presets (world metres, z up): position and the point looked at, framed on the
+#: seated user's forearm (y ≈ −0.8 m, z ≈ 1.1 m) and the target row on the table
+#: (y ≈ −0.05 m, z = 0.75 m, x within ±0.26 m). ``overview`` is the default.
+CAMERA_PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "overview": ((0.6, -1.4, 1.45), (0.0, -0.4, 0.86)),
+    "behind user": ((0.0, -1.45, 1.35), (0.0, -0.05, 0.8)),
+    "side": ((1.35, -0.42, 1.05), (0.0, -0.42, 0.9)),
+    "top": ((0.0, -0.6, 2.2), (0.0, -0.38, 0.78)),
+}
+#: Vertical field of view of the default camera (Viser's own default is 75°).
+CAMERA_FOV_DEG = 50.0
 
 
 # --------------------------------------------------------------------------- geometry
@@ -91,6 +113,8 @@ def check_viser_client() -> Path:
 class ViserView:
     """See the module docstring. ``start()`` serves; ``stop()`` ends the thread and server."""
 
+    camera_presets = CAMERA_PRESETS
+
     def __init__(
         self,
         hub: TelemetryHub[Snapshot],
@@ -137,6 +161,11 @@ class ViserView:
 
         srv = self.server
         srv.scene.set_up_direction("+z")
+        position, look_at = CAMERA_PRESETS["overview"]
+        srv.initial_camera.position = position
+        srv.initial_camera.look_at = look_at
+        srv.initial_camera.fov = math.radians(CAMERA_FOV_DEG)
+        srv.gui.configure_theme(show_logo=False, show_share_button=False)
         tx, ty = S.TABLE_SIZE[0] / 2, S.TABLE_SIZE[1] / 2
         top = S.Part(
             "box", (tx, ty, S.TABLE_THICKNESS / 2), (0, 0, S.TABLE_TOP_Z - S.TABLE_THICKNESS / 2)
@@ -195,6 +224,8 @@ class ViserView:
             wxyz=mat_to_quat(cv_axes),
         )
         self._h["status"] = srv.gui.add_markdown("waiting for the control loop")
+        # The console page shows the same numbers; the panel would cover the scene.
+        srv.gui.main_panel.minimize()
 
     # -- updates -----------------------------------------------------------------------------
     def update(self, snap: Snapshot) -> None:

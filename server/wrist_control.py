@@ -21,6 +21,9 @@ Rules:
   ``heartbeat_timeout_s`` while an arrow is held, the arrow is released at the moment
   the timeout expired, so a held arrow stops within that bound when the client goes
   silent. ``release_all`` (window lost focus) releases every key.
+- Emergency stop (``estop``): every key is released, the wrist command is frozen where the
+  wrist is, keydowns are ignored (no manual motion, no gripper toggle) and autonomy is
+  blocked, until ``rearm``.
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ from models.estimate import Estimate
 WRIST_MIN_DEG = -90.0
 WRIST_MAX_DEG = 90.0
 
-EventKind = Literal["keydown", "keyup", "heartbeat", "release_all"]
+EventKind = Literal["keydown", "keyup", "heartbeat", "release_all", "estop", "rearm"]
+EVENT_KINDS: tuple[str, ...] = ("keydown", "keyup", "heartbeat", "release_all", "estop", "rearm")
 Key = Literal["space", "left", "right"]
 Mode = Literal["shared", "manual"]
 
@@ -58,7 +62,7 @@ class InputEvent:
     t: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.kind not in ("keydown", "keyup", "heartbeat", "release_all"):
+        if self.kind not in EVENT_KINDS:
             raise ValueError(f"unknown input event kind {self.kind!r}")
         if self.kind in ("keydown", "keyup") and self.key not in ("space", "left", "right"):
             raise ValueError(f"{self.kind} needs key 'space', 'left' or 'right', got {self.key!r}")
@@ -78,6 +82,7 @@ class AutonomyStatus:
     reason: str
     p_calibrated: float | None = None
     target: int | None = None
+    estop: bool = False  # the emergency stop is on
 
 
 @dataclass(slots=True)
@@ -139,6 +144,7 @@ class WristControlUnit:
         self._last_input: float | None = None
         self._last_manual_end: float | None = None  # last time a manual wrist command ended
         self._measured: float | None = None
+        self._estopped = False
         self._status = AutonomyStatus(AutonomyState.BLOCKED, None, "no estimate yet")
 
     # -- configuration ---------------------------------------------------------------
@@ -179,6 +185,11 @@ class WristControlUnit:
         return ServoCommand(wrist_deg=self._wrist, gripper_closed=self._gripper)
 
     @property
+    def estopped(self) -> bool:
+        """True from an ``estop`` event until ``rearm``."""
+        return self._estopped
+
+    @property
     def held_keys(self) -> frozenset[str]:
         return frozenset(self._held)
 
@@ -203,6 +214,18 @@ class WristControlUnit:
             self._release_arrows(now)
             self._held.clear()
             return
+        if event.kind == "estop":
+            self._release_arrows(now)
+            self._held.clear()
+            if self._measured is not None:
+                self._wrist = _clamp(self._measured)  # stop where the wrist is
+            self._estopped = True
+            return
+        if event.kind == "rearm":
+            self._estopped = False
+            return
+        if self._estopped and event.kind == "keydown":
+            return  # no motion until re-armed
         key = event.key
         assert key is not None  # checked in InputEvent
         if event.kind == "keydown":
@@ -253,6 +276,10 @@ class WristControlUnit:
     ) -> AutonomyStatus:
         p = None if estimate is None else float(estimate.p_calibrated)
         target = None if estimate is None else int(estimate.target)
+        if self._estopped:
+            return AutonomyStatus(
+                AutonomyState.BLOCKED, None, "emergency stop: re-arm to move", p, target, True
+            )
         until = self.suspended_until()
         if until is not None and now < until:
             reason = "manual wrist command held" if math.isinf(until) else "manual override"

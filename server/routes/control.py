@@ -43,7 +43,8 @@ async def control_ws(ws: WebSocket, console: ConsoleDep, user: WsController, aut
             except ValidationError as e:
                 ack = ControlAck(type="ack", ok=False, for_type=None, error=_first_error(e))
             else:
-                if auth.lease.holds(user.username):
+                # An emergency stop is taken from anyone who may control.
+                if auth.lease.holds(user.username) or msg.type == "estop":
                     ack = console.control(msg)
                 else:
                     holder = auth.lease.state.holder or "nobody"

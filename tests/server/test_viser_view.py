@@ -99,3 +99,23 @@ def test_part_meshes_cover_every_geom() -> None:
     assert np.allclose(v.min(axis=0), [0.9, -0.2, -0.3]) and np.allclose(
         v.max(axis=0), [1.1, 0.2, 0.3]
     )
+
+
+def test_opens_framed_on_the_arm_and_targets_with_the_panel_minimized(
+    view: _Signalling,
+) -> None:
+    from sim.scene import slot_positions
+
+    cam = view.server.initial_camera
+    position, look_at = vv.CAMERA_PRESETS["overview"]
+    assert np.allclose(cam.position, position) and np.allclose(cam.look_at, look_at)
+    assert cam.fov == pytest.approx(np.radians(vv.CAMERA_FOV_DEG))
+    # Every preset sees both the forearm's seat and the target row in front of it.
+    seat = np.array([0.0, -0.78, 1.1])
+    for name, (pos, at) in vv.CAMERA_PRESETS.items():
+        fwd = np.asarray(at) - np.asarray(pos)
+        fwd /= np.linalg.norm(fwd)
+        for point in (seat, *slot_positions()):
+            ray = point - np.asarray(pos)
+            angle = np.degrees(np.arccos(ray @ fwd / np.linalg.norm(ray)))
+            assert angle < vv.CAMERA_FOV_DEG / 2, (name, point, angle)

@@ -295,3 +295,29 @@ def test_manual_mode_never_moves_by_itself(steps) -> None:  # type: ignore[no-un
             assert after == before
 
     run(steps, WristConfig(grasp_angles=dict(ANGLES), mode="manual"), check)
+
+
+def test_emergency_stop_freezes_the_wrist_and_refuses_keys_until_rearmed() -> None:
+    u = unit(suspend_s=0.0)
+    u.update(est(3, 0.9), 0.0, arm_wrist_deg=0.0)  # autonomy commands 90°
+    assert u.command.wrist_deg == 90.0
+    u.update(est(3, 0.9), 0.1, arm_wrist_deg=20.0)  # the wrist is on its way, at 20°
+    u.handle(down("right"), 0.15)
+    u.handle(InputEvent("estop"), 0.2)
+    assert u.estopped and u.held_keys == frozenset()
+    cmd = u.update(est(3, 0.9), 0.3, arm_wrist_deg=20.5)
+    assert cmd.wrist_deg == pytest.approx(20.0, abs=4.0)  # held where it was, not 90°
+    frozen = cmd.wrist_deg
+    assert u.status.state is AutonomyState.BLOCKED and u.status.estop
+    assert "emergency stop" in u.status.reason
+    closed = u.command.gripper_closed
+    u.handle(down("space"), 0.4)  # refused: no gripper toggle
+    u.handle(down("left"), 0.5)  # refused: no rotation
+    assert u.update(est(3, 0.9), 1.5).wrist_deg == frozen
+    assert u.command.gripper_closed == closed and u.held_keys == frozenset()
+    u.handle(up("space"), 1.6)
+    u.handle(up("left"), 1.6)
+    u.handle(InputEvent("rearm"), 2.0)
+    assert not u.estopped
+    assert u.update(est(3, 0.9), 2.1).wrist_deg == 90.0  # autonomy acts again
+    assert u.status.state is AutonomyState.ACTIVE and not u.status.estop

@@ -22,6 +22,8 @@ export interface Autonomy {
   /** server time when suspension ends */
   suspended_until: number | null;
   reason: string | null;
+  /** emergency stop on: nothing moves until a rearm message; default false */
+  estop?: boolean;
 }
 
 /** Wrist angles in degrees (0 = gravity direction, range −90…90). */
@@ -131,6 +133,13 @@ export interface SettingsUpdate {
   model?: "bmlp" | "bgru" | null;
 }
 
+/** A camera viewpoint of the 3-D view (world metres, z up). */
+export interface ViewPreset {
+  name: string;
+  position: number[];
+  look_at: number[];
+}
+
 /** First message on ``/ws/telemetry``: what the client needs before the first tick. */
 export interface HelloMessage {
   type: "hello";
@@ -146,6 +155,8 @@ export interface HelloMessage {
   viser_port?: number | null;
   /** whether /ws/camera serves frames */
   camera: boolean;
+  /** camera viewpoints of the 3-D view, the default first */
+  view_presets?: ViewPreset[];
 }
 
 /** A key went down. Clients must not send auto-repeats (the server ignores them). */
@@ -199,6 +210,20 @@ export interface StopRun {
 }
 
 /**
+ * Stop all motion now: keys released, the wrist held where it is, demo reaches
+ * stopped, keys and autonomy refused until :class:`Rearm`. Accepted from any user who
+ * may control, with or without the control lease.
+ */
+export interface EmergencyStop {
+  type: "estop";
+}
+
+/** End an emergency stop: manual keys work again and autonomy may act. */
+export interface Rearm {
+  type: "rearm";
+}
+
+/**
  * The server's answer to each control message: ``ok`` False with ``error`` saying
  * what was wrong (the message was ignored).
  */
@@ -234,6 +259,6 @@ export interface ErrorMessage {
   error: string;
 }
 
-export type ControlMessage = KeyDown | KeyUp | Heartbeat | ReleaseAll | SelectTarget | ScriptedRun | StopRun;
+export type ControlMessage = KeyDown | KeyUp | Heartbeat | ReleaseAll | SelectTarget | ScriptedRun | StopRun | EmergencyStop | Rearm;
 export type ServerMessage = HelloMessage | TelemetryMessage | ErrorMessage;
 export type ControlReply = ControlAck | ErrorMessage;
