@@ -25,6 +25,7 @@ from core.frame import Frame
 from hardware.base import ArmState, Camera, ServoBus, ServoCommand
 from models.estimate import Estimate
 from server.protocol import TargetInfo
+from server.viser_view import CAMERA_PRESETS
 
 TARGETS = [
     TargetInfo(index=0, name="mug", grasp_angle_deg=-60.0),
@@ -134,7 +135,10 @@ class DemoRecognizer:
 
 
 class StubViser:
-    """A page on its own port, started and stopped with the console like the 3-D view."""
+    """A page on its own port, started and stopped with the console like the 3-D view,
+    with the real view's camera presets."""
+
+    camera_presets = CAMERA_PRESETS
 
     def __init__(self) -> None:
         page = b"<!doctype html><title>3-D view</title><body>scene</body>"

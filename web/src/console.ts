@@ -2,6 +2,7 @@
 
 import { byTestId, fmt, setData, setText } from "./dom";
 import type { WristGauge } from "./gauge";
+import { effectiveTheta, nameClasses } from "./wire";
 import type { AutonomyStateName, TelemetryView } from "./wire";
 
 const AUTONOMY_TEXT: Record<AutonomyStateName, string> = {
@@ -11,9 +12,33 @@ const AUTONOMY_TEXT: Record<AutonomyStateName, string> = {
   blocked: "Blocked",
 };
 
+/** What autonomy is doing, in words an operator reads at a glance (no server clock,
+ *  no class indices). */
+export function autonomyDetail(m: TelemetryView, names: readonly string[]): string {
+  if (m.estop) return "emergency stop: nothing moves until re-armed";
+  if (m.mode === "manual") return "manual mode: autonomy never moves the wrist (θ = 1)";
+  const target = m.targetName ?? "target";
+  switch (m.autonomy) {
+    case "suspended":
+      if (m.suspendedUntil === null) return "paused while you turn the wrist";
+      return `paused by your wrist command · ${Math.max(0, m.suspendedUntil - m.t).toFixed(1)} s left`;
+    case "active":
+      return `turning the wrist to ${m.wristCommandedDeg.toFixed(0)}° for the ${target}`;
+    case "holding":
+      if (m.pCalibrated !== null && m.pCalibrated < m.theta) {
+        return `p̂ ${fmt(m.pCalibrated)} below θ ${fmt(m.theta)}: the wrist stays where it is`;
+      }
+      return nameClasses(m.autonomyReason ?? "", names);
+    case "blocked":
+      return nameClasses(m.autonomyReason ?? "", names);
+  }
+}
+
 export class ConsoleView {
   private readonly target = byTestId("predicted-target");
   private readonly prob = byTestId("predicted-prob");
+  private readonly probLabel = byTestId("predicted-prob-label");
+  private readonly thetaNote = byTestId("value-theta-note");
   private readonly bars = byTestId("class-bars");
   private readonly overlay = byTestId("camera-overlay");
   private readonly entropy = byTestId("value-entropy");
@@ -44,11 +69,15 @@ export class ConsoleView {
     const names = m.classNames.length === m.probs.length ? m.classNames : m.probs.map((_, i) => `#${i + 1}`);
     this.renderBars(names, m);
     const p = m.pCalibrated;
-    const confident = p !== null && p >= m.theta;
+    const theta = effectiveTheta(m.theta, m.mode);
+    const autonomyOff = m.mode === "manual" || m.estop;
+    // Green only where autonomy may act on it.
+    const confident = p !== null && p >= theta && !autonomyOff;
     const name = m.targetName ?? "–";
     setText(this.target, name);
     setText(this.prob, p === null ? "–" : `${(p * 100).toFixed(0)}%`);
     setData(this.prob, "confident", String(confident));
+    setText(this.probLabel, autonomyOff ? "calibrated p̂ · autonomy off" : "calibrated p̂");
     setText(this.overlay, m.targetName === null || p === null ? "" : `${m.targetName} · p̂ ${fmt(p, 2)}`);
     setData(this.overlay, "confident", String(confident));
 
@@ -56,16 +85,14 @@ export class ConsoleView {
     setText(this.mi, fmt(m.mutualInfo));
     setText(this.du, fmt(m.dataUncertainty));
     setText(this.pcal, fmt(p));
-    setText(this.theta, fmt(m.theta));
+    setText(this.theta, fmt(theta));
+    setData(this.theta, "effective", theta.toFixed(3));
+    setText(this.thetaNote, m.mode === "manual" ? "manual mode: autonomy off" : "");
 
     setData(this.autonomy, "state", m.autonomy);
-    setText(this.autonomy, AUTONOMY_TEXT[m.autonomy]);
-    let detail = m.autonomyReason ?? "";
-    if (m.autonomy === "suspended" && m.suspendedUntil !== null) {
-      const left = Math.max(0, m.suspendedUntil - m.t);
-      detail = `until t = ${m.suspendedUntil.toFixed(1)} s (${left.toFixed(1)} s left)`;
-    }
-    setText(this.autonomyDetail, detail);
+    setData(this.autonomy, "off", String(autonomyOff));
+    setText(this.autonomy, m.estop ? "Stopped" : m.mode === "manual" ? "Off" : AUTONOMY_TEXT[m.autonomy]);
+    setText(this.autonomyDetail, autonomyDetail(m, names));
 
     setData(this.gripper, "state", m.gripperClosed ? "closed" : "open");
     const moving = m.gripperClosed !== m.gripperCommandedClosed;
@@ -107,6 +134,7 @@ export class ConsoleView {
         const label = document.createElement("span");
         label.className = "bar-label";
         label.textContent = `${i + 1} · ${name}`;
+        label.title = `p* of the ${name}: the recognizer's probability before calibration`;
         const track = document.createElement("span");
         track.className = "bar-track";
         const fill = document.createElement("span");

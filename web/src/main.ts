@@ -10,8 +10,22 @@ import { WristGauge } from "./gauge";
 import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
 import { SettingsPanel } from "./settings";
 import { Traces } from "./traces";
-import { PROTOCOL_VERSION, parseServerMessage, scriptedRun, selectTarget, stopRun, telemetryView } from "./wire";
+import { ActionLog } from "./actionlog";
+import { attachShortcuts } from "./help";
+import { StudyBanner } from "./studybanner";
+import {
+  PROTOCOL_VERSION,
+  effectiveTheta,
+  emergencyStop,
+  parseServerMessage,
+  rearm,
+  scriptedRun,
+  selectTarget,
+  stopRun,
+  telemetryView,
+} from "./wire";
 import type { HelloMessage, TargetInfo, TelemetryView } from "./wire";
+import type { ViewPreset } from "./generated/protocol";
 import { ReconnectingSocket } from "./ws";
 import type { ConnState } from "./ws";
 import { canControl, getMe, renderNav } from "./common/auth";
@@ -24,20 +38,74 @@ function showConn(id: string): (s: ConnState) => void {
   return (s) => setData(el, "state", s);
 }
 
-function showViser(url: string | null): void {
-  const frame = byTestId<HTMLIFrameElement>("viser-frame");
-  const missing = byTestId("viser-missing");
-  if (url === null) {
-    frame.hidden = true;
-    missing.hidden = false;
-    return;
+/** The embedded 3-D view and its camera presets. A preset reloads the iframe with
+ *  Viser's initialCameraPosition / initialCameraLookAt URL parameters, so it moves this
+ *  viewer's camera only; the first preset is the server's default view. */
+class ViserFrame {
+  private readonly frame = byTestId<HTMLIFrameElement>("viser-frame");
+  private readonly missing = byTestId("viser-missing");
+  private readonly presetsEl = byTestId("view-presets");
+  private base: URL | null = null;
+  private presets: ViewPreset[] = [];
+  private current = 0;
+
+  show(url: string | null, presets: ViewPreset[]): void {
+    if (url === null) {
+      this.base = null;
+      this.frame.hidden = true;
+      this.missing.hidden = false;
+      this.presetsEl.replaceChildren();
+      return;
+    }
+    const u = new URL(url, window.location.href);
+    // A server bound to all interfaces reports 0.0.0.0; reach it under the page's host.
+    if (u.hostname === "0.0.0.0" || u.hostname === "") u.hostname = window.location.hostname;
+    this.base = u;
+    if (presets.map((x) => x.name).join() !== this.presets.map((x) => x.name).join()) {
+      this.presets = presets;
+      this.current = 0;
+      this.presetsEl.replaceChildren(
+        ...presets.map((pr, i) => {
+          const b = document.createElement("button");
+          b.type = "button";
+          b.textContent = pr.name;
+          b.dataset["testid"] = `view-preset-${i}`;
+          b.title = `camera: ${pr.name}`;
+          b.addEventListener("click", () => {
+            this.current = i;
+            this.load();
+            b.blur();
+          });
+          return b;
+        }),
+      );
+    }
+    this.load();
+    this.frame.hidden = false;
+    this.missing.hidden = true;
   }
-  const u = new URL(url, window.location.href);
-  // A server bound to all interfaces reports 0.0.0.0; reach it under the page's host.
-  if (u.hostname === "0.0.0.0" || u.hostname === "") u.hostname = window.location.hostname;
-  if (frame.src !== u.toString()) frame.src = u.toString();
-  frame.hidden = false;
-  missing.hidden = true;
+
+  private load(): void {
+    if (this.base === null) return;
+    const u = new URL(this.base.toString());
+    const pr = this.presets[this.current];
+    if (pr !== undefined && this.current > 0) {
+      u.searchParams.set("initialCameraPosition", pr.position.join(","));
+      u.searchParams.set("initialCameraLookAt", pr.look_at.join(","));
+    }
+    if (this.frame.src !== u.toString()) this.frame.src = u.toString();
+    this.presetsEl.querySelectorAll("button").forEach((b, i) => b.classList.toggle("on", i === this.current));
+  }
+}
+
+/** Server refusals in the operator's words (the server speaks to API clients too). */
+function controlError(error: string): string {
+  const lease = /^refused: (.+) holds the control lease/.exec(error);
+  if (lease !== null) {
+    const who = lease[1] === "nobody" ? "Nobody" : lease[1];
+    return `${who} has control of the arm: use "Request control" (top bar) to ask for it`;
+  }
+  return error;
 }
 
 class TargetPicker {
@@ -88,12 +156,13 @@ class TargetPicker {
 function readOnly(): void {
   document.body.classList.add("observer");
   for (const el of document.querySelectorAll<HTMLButtonElement | HTMLInputElement | HTMLSelectElement>(
-    ".manual button, .settings button, .settings input, .settings select",
+    ".manual button, .demo button, .settings button, .settings input, .settings select",
   )) {
     el.disabled = true;
   }
   setData(byTestId("conn-control"), "state", "off");
-  byTestId("conn-control").title = "read-only: observers do not send control";
+  setText(byTestId("conn-control"), "view only");
+  byTestId("conn-control").title = "you watch read-only: observers send no control (not a fault)";
 }
 
 function main(me: Me | null): void {
@@ -113,7 +182,7 @@ function main(me: Me | null): void {
       try {
         const reply = JSON.parse(data) as { type?: string; ok?: boolean; error?: string | null };
         if ((reply.type === "ack" && reply.ok === false) || reply.type === "error") {
-          setText(status, `control: ${reply.error ?? "rejected"}`);
+          setText(status, controlError(reply.error ?? "rejected"));
           status.classList.add("error");
         }
       } catch {
@@ -160,6 +229,25 @@ function main(me: Me | null): void {
   });
   if (mayControl) attachKeyboard(manual, { onDigit: (i) => picker.pick(i) });
 
+  // Emergency stop: the button or Esc; only Re-arm ends it.
+  const actionLog = new ActionLog(byTestId("action-log"));
+  const estop = (): void => {
+    manual.releaseAll();
+    control.send(emergencyStop());
+  };
+  const estopBtn = byTestId<HTMLButtonElement>("estop");
+  estopBtn.addEventListener("click", () => {
+    estop();
+    estopBtn.blur();
+  });
+  const rearmBtn = byTestId<HTMLButtonElement>("rearm");
+  rearmBtn.addEventListener("click", () => {
+    control.send(rearm());
+    rearmBtn.blur();
+  });
+  attachShortcuts(mayControl ? { onEmergencyStop: estop } : {});
+  const viser = new ViserFrame();
+
   let latest: TelemetryView | null = null;
   let latestAt = 0;
   let scheduled = false;
@@ -169,6 +257,9 @@ function main(me: Me | null): void {
     const now = performance.now();
     view.render(latest, rate.hz(now), now - latestAt, loopHz);
     settings.reflect(latest.theta, latest.mode);
+    document.body.classList.toggle("estopped", latest.estop);
+    byTestId("estop-banner").hidden = !latest.estop;
+    banner.mode(latest.mode);
   };
   const onHello = (h: HelloMessage): void => {
     if (h.protocol_version !== PROTOCOL_VERSION) {
@@ -178,7 +269,7 @@ function main(me: Me | null): void {
     loopHz = loopHz ?? h.rate_hz;
     settings.apply(h.settings);
     picker.show(h.targets);
-    showViser(h.viser_url);
+    viser.show(h.viser_url, h.view_presets ?? []);
     setData(byTestId("camera-view"), "available", String(h.camera));
     if (!h.camera) setText(byTestId("camera-frame-count"), "no camera on this server");
   };
@@ -218,7 +309,8 @@ function main(me: Me | null): void {
       latest = m;
       latestAt = performance.now();
       rate.tick(latestAt);
-      traces.push(m);
+      traces.push({ ...m, theta: effectiveTheta(m.theta, m.mode) });
+      actionLog.observe(m);
       picker.reaching(msg.reach.active ? msg.reach.target : null);
       if (document.body.classList.contains("stale")) checkStale();
       if (!scheduled) {
@@ -243,8 +335,10 @@ function main(me: Me | null): void {
   // Health (measured loop rate, device state) and settings (another operator may
   // change them), refreshed every 2 s.
   const healthEl = byTestId("health");
+  const banner = new StudyBanner();
   const poll = (): void => {
     lease?.refresh();
+    banner.poll();
     if (!settings.busy) {
       getSettings()
         .then((s) => {

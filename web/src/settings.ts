@@ -22,6 +22,7 @@ export class SettingsPanel {
   private readonly model = byTestId<HTMLSelectElement>("model-select");
   private readonly status = byTestId("settings-status");
   private readonly modeButtons = [byTestId("mode-shared"), byTestId("mode-manual")];
+  private readonly effective = byTestId("effective-theta");
   private thetaTimer: number | null = null;
   private inFlight = 0;
   private mode: Mode = "shared";
@@ -101,6 +102,21 @@ export class SettingsPanel {
     const text = theta.toFixed(3);
     if (this.number.value !== text) this.number.value = text;
     if (Number(this.slider.value) !== theta) this.slider.value = String(theta);
+    this.showEffective();
+  }
+
+  /** The θ the loop uses: the operator's in shared mode, 1 (autonomy off) in manual. */
+  private showEffective(): void {
+    const manual = this.mode === "manual";
+    setText(
+      this.effective,
+      manual
+        ? "manual mode: effective θ = 1, autonomy off (θ below applies in shared mode)"
+        : `shared mode: autonomy acts when p̂ ≥ θ = ${Number(this.number.value).toFixed(3)}`,
+    );
+    this.effective.dataset["off"] = String(manual);
+    this.slider.classList.toggle("inactive", manual);
+    this.number.classList.toggle("inactive", manual);
   }
 
   private showMode(mode: Mode): void {
@@ -110,6 +126,7 @@ export class SettingsPanel {
       b.setAttribute("aria-checked", String(on));
       b.classList.toggle("on", on);
     }
+    this.showEffective();
   }
 
   private scheduleTheta(v: number): void {

@@ -22,6 +22,9 @@ const COLORS = {
   theta: "#ef4444",
 };
 
+/** Unit of the uncertainty chart's axis (drawn by uPlot on the canvas; also the chart's data-unit). */
+export const UNCERTAINTY_UNIT = "nats";
+
 function css(name: string, fallback: string): string {
   const v = getComputedStyle(document.documentElement).getPropertyValue(name).trim();
   return v === "" ? fallback : v;
@@ -72,7 +75,9 @@ export class Traces {
       {
         ...base(uncEl),
         scales: { x: xScale, y: { range: (_u, _min, max) => [0, Math.max(0.5, max * 1.1)] } },
-        axes: [xAxis, { stroke: axisColor, grid, ticks: grid, size: 44 }],
+        // Entropy and mutual information are in nats; data uncertainty (a variance, no
+        // unit) shares the axis.
+        axes: [xAxis, { stroke: axisColor, grid, ticks: grid, size: 50, label: UNCERTAINTY_UNIT, labelSize: 16 }],
         series: [
           {},
           { label: "Entropy", stroke: COLORS.entropy, width: 2, points: { show: false } },
@@ -87,7 +92,10 @@ export class Traces {
       {
         ...base(probEl),
         scales: { x: xScale, y: { range: [0, 1] } },
-        axes: [xAxis, { stroke: axisColor, grid, ticks: grid, size: 44, values: (_u, s) => s.map((v) => v.toFixed(1)) }],
+        axes: [
+          xAxis,
+          { stroke: axisColor, grid, ticks: grid, size: 50, label: "p̂", labelSize: 16, values: (_u, s) => s.map((v) => v.toFixed(1)) },
+        ],
         series: [
           {},
           {
@@ -97,12 +105,13 @@ export class Traces {
             fill: "rgba(16,185,129,0.12)",
             points: { show: false },
           },
-          { label: "θ", stroke: COLORS.theta, width: 2, dash: [8, 5], points: { show: false }, paths: uPlot.paths.stepped?.({ align: 1 }) },
+          { label: "θ (effective)", stroke: COLORS.theta, width: 2, dash: [8, 5], points: { show: false }, paths: uPlot.paths.stepped?.({ align: 1 }) },
         ],
       },
       [this.t, this.p, this.th],
       probEl,
     );
+    uncEl.dataset["unit"] = UNCERTAINTY_UNIT;
     const ro = new ResizeObserver(() => this.resize());
     ro.observe(uncEl);
     ro.observe(probEl);

@@ -42,6 +42,8 @@ export interface TelemetryView {
   autonomy: AutonomyStateName;
   suspendedUntil: number | null;
   autonomyReason: string | null;
+  /** The emergency stop is on: nothing moves until re-armed. */
+  estop: boolean;
   wristCommandedDeg: number;
   wristSentDeg: number;
   wristActualDeg: number;
@@ -83,6 +85,7 @@ export function telemetryView(m: TelemetryMessage): TelemetryView {
     autonomy: m.autonomy.state,
     suspendedUntil: m.autonomy.suspended_until,
     autonomyReason: m.autonomy.reason,
+    estop: m.autonomy.estop ?? false,
     wristCommandedDeg: m.wrist.commanded_deg,
     wristSentDeg: m.wrist.sent_deg,
     wristActualDeg: m.wrist.actual_deg,
@@ -119,3 +122,18 @@ export const heartbeat = (): ControlMessage => ({ type: "heartbeat" });
 export const selectTarget = (target: number): ControlMessage => ({ type: "select_target", target });
 export const scriptedRun = (): ControlMessage => ({ type: "scripted_run" });
 export const stopRun = (): ControlMessage => ({ type: "stop_run" });
+export const emergencyStop = (): ControlMessage => ({ type: "estop" });
+export const rearm = (): ControlMessage => ({ type: "rearm" });
+
+/** θ as the control loop uses it: 1 in manual mode (autonomy never acts). */
+export function effectiveTheta(theta: number, mode: Mode): number {
+  return mode === "manual" ? 1 : theta;
+}
+
+/** A server message's "class N" in the names the operator sees. */
+export function nameClasses(text: string, names: readonly string[]): string {
+  return text.replace(/\bclass (\d+)\b/g, (all, d: string) => {
+    const name = names[Number(d)];
+    return name === undefined ? all : `the ${name}`;
+  });
+}

@@ -1,0 +1,331 @@
+"""The operator console as operators use it (issue: console and study screens): the
+effective θ in manual mode, the study-session notice, the layout at laptop and tablet
+sizes, the emergency stop, the shortcut overlay, the autonomy log, the 3-D view's
+presets, plain words instead of server jargon, and the favicon."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.server.auth.helpers import browser_login, login_token
+from tests.web.study_app import sign_in, study_served
+from tests.web.test_console_page import (
+    TIMEOUT_MS,
+    Served,
+    _served,
+    deg,
+    open_console,
+    tid,
+    wait_samples,
+)
+
+pytestmark = pytest.mark.e2e
+
+LAPTOP = {"width": 1280, "height": 720}
+TABLET = {"width": 768, "height": 1024}
+
+#: The operator's controls and the arm's state: visible without scrolling.
+OPERATOR_VIEW = (
+    "estop",
+    "autonomy-state",
+    "autonomy-detail",
+    "gripper-state",
+    "wrist-gauge",
+    "wrist-commanded",
+    "wrist-actual",
+    "btn-left",
+    "btn-gripper",
+    "btn-right",
+    "mode-shared",
+    "mode-manual",
+    "theta-slider",
+    "theta-input",
+    "suspend-input",
+    "model-select",
+)
+
+
+@pytest.fixture()
+def served(web_dist: Path, tmp_path: Path) -> Iterator[Served]:
+    with _served(web_dist, tmp_path) as s:
+        yield s
+
+
+@pytest.fixture()
+def base_url(served: Served, page: Any) -> str:
+    """The console's URL; ``page`` is logged in as an operator."""
+    browser_login(page, served.url, served.token)
+    return served.url
+
+
+@pytest.fixture()
+def sized(browser: Any) -> Iterator[Any]:
+    """A factory of pages with a given viewport; all closed afterwards."""
+    contexts: list[Any] = []
+
+    def make(viewport: dict[str, int]) -> Any:
+        ctx = browser.new_context(viewport=viewport, device_scale_factor=1)
+        contexts.append(ctx)
+        return ctx.new_page()
+
+    yield make
+    for c in contexts:
+        c.close()
+
+
+def in_view(page: Any, testid: str) -> tuple[bool, dict[str, float]]:
+    box = tid(page, testid).bounding_box()
+    vp = page.viewport_size
+    ok = (
+        box is not None
+        and box["width"] > 0
+        and box["x"] >= 0
+        and box["y"] >= 0
+        and box["x"] + box["width"] <= vp["width"]
+        and box["y"] + box["height"] <= vp["height"]
+    )
+    return ok, box or {}
+
+
+def test_manual_mode_shows_the_effective_theta_and_that_autonomy_is_off(
+    page: Any, base_url: str, served: Served
+) -> None:
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    expect(tid(page, "predicted-prob")).to_have_attribute(
+        "data-confident", "true", timeout=TIMEOUT_MS
+    )
+    expect(tid(page, "effective-theta")).to_contain_text("θ = 0.500")
+    tid(page, "mode-manual").click()
+    # The loop uses θ = 1: the page says so, and the confident-green p̂ goes grey.
+    expect(tid(page, "value-theta")).to_have_text("1.000", timeout=TIMEOUT_MS)
+    expect(tid(page, "value-theta")).to_have_attribute("data-effective", "1.000")
+    expect(tid(page, "value-theta-note")).to_have_text("manual mode: autonomy off")
+    expect(tid(page, "autonomy-state")).to_have_text("Off")
+    expect(tid(page, "autonomy-state")).to_have_attribute("data-off", "true")
+    expect(tid(page, "autonomy-detail")).to_contain_text("autonomy never moves the wrist")
+    expect(tid(page, "predicted-prob")).to_have_attribute("data-confident", "false")
+    expect(tid(page, "predicted-prob-label")).to_have_text("calibrated p̂ · autonomy off")
+    expect(tid(page, "effective-theta")).to_contain_text("effective θ = 1, autonomy off")
+    expect(tid(page, "effective-theta")).to_have_attribute("data-off", "true")
+    # The operator's θ is kept for shared mode.
+    expect(tid(page, "theta-input")).to_have_value("0.500")
+    assert served.console.get_settings().threshold == pytest.approx(0.5)
+    tid(page, "mode-shared").click()
+    expect(tid(page, "value-theta")).to_have_text("0.500", timeout=TIMEOUT_MS)
+    expect(tid(page, "autonomy-state")).to_have_attribute("data-off", "false")
+
+
+def test_the_console_says_a_study_session_runs_and_which_mode_it_set(
+    page: Any, web_dist: Path, tmp_path: Path
+) -> None:
+    from playwright.sync_api import expect
+
+    with study_served(web_dist, tmp_path / "console.db") as study:
+        api = study.api()
+        pid = api.post("/api/participants", json={"code": "P01"}).json()["id"]
+        sign_in(page, study.url, "clara", "/")
+        open_console(page, study.url)
+        banner = tid(page, "study-banner")
+        expect(banner).to_be_hidden()
+        s = api.post("/api/sessions", json={"participant_id": pid}).json()
+        mode = s["mode"]
+        expect(banner).to_have_attribute("data-state", "running", timeout=TIMEOUT_MS)
+        expect(banner).to_have_attribute("data-mode", mode)
+        expect(tid(page, "study-banner-text")).to_contain_text(f"P01 · #1 · {mode} control")
+        expect(tid(page, "study-banner-text")).to_contain_text(f"set the console to {mode} mode")
+        expect(tid(page, f"mode-{mode}")).to_have_attribute("aria-checked", "true")
+        for _ in range(6):
+            api.post(f"/api/sessions/{s['id']}/mark")
+        api.post(f"/api/sessions/{s['id']}/stop")
+        # After the session the console stays in the session's mode: the page says so.
+        expect(banner).to_have_attribute("data-state", "ended", timeout=TIMEOUT_MS)
+        expect(tid(page, "study-banner-text")).to_contain_text(
+            f"stays in {mode} mode (set by the session)"
+        )
+        other = "shared" if mode == "manual" else "manual"
+        tid(page, f"mode-{other}").click()
+        expect(banner).to_be_hidden(timeout=TIMEOUT_MS)
+
+
+def _served_page(sized: Any, viewport: dict[str, int], served: Served) -> Any:
+    page = sized(viewport)
+    browser_login(page, served.url, served.token)
+    open_console(page, served.url)
+    wait_samples(page, 5)
+    return page
+
+
+def test_operator_controls_and_arm_state_fit_a_1280x720_laptop(
+    sized: Any, served: Served, artifacts: Path
+) -> None:
+    page = _served_page(sized, LAPTOP, served)
+    page.screenshot(path=str(artifacts / "console-1280x720.png"))
+    assert page.evaluate("window.scrollY") == 0
+    outside = {t: box for t in OPERATOR_VIEW for ok, box in [in_view(page, t)] if not ok}
+    assert outside == {}, f"below the fold or off screen at 1280×720: {outside}"
+
+
+def test_touch_buttons_are_at_the_top_of_a_768x1024_tablet(
+    sized: Any, served: Served, artifacts: Path
+) -> None:
+    page = _served_page(sized, TABLET, served)
+    page.screenshot(path=str(artifacts / "console-768x1024.png"))
+    outside = {t: box for t in OPERATOR_VIEW for ok, box in [in_view(page, t)] if not ok}
+    assert outside == {}, f"off screen at 768×1024: {outside}"
+    for t in ("btn-left", "btn-gripper", "btn-right"):
+        box = tid(page, t).bounding_box()
+        assert box["height"] >= 48 and box["width"] >= 48, (t, box)  # finger-sized
+
+
+def test_emergency_stop_holds_everything_until_rearmed(
+    page: Any, base_url: str, served: Served
+) -> None:
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    state = tid(page, "autonomy-state")
+    expect(state).to_have_attribute("data-state", "active", timeout=TIMEOUT_MS)
+    tid(page, "estop").click()
+    expect(tid(page, "estop-banner")).to_be_visible(timeout=TIMEOUT_MS)
+    expect(state).to_have_text("Stopped")
+    expect(state).to_have_attribute("data-state", "blocked")
+    expect(page.locator("body")).to_have_class("estopped")
+    assert served.console.unit.estopped
+    frozen = deg(page, "wrist-commanded")
+    # Keys do nothing and the page says why.
+    page.keyboard.down("ArrowRight")
+    expect(tid(page, "settings-status")).to_contain_text("emergency stop is on", timeout=TIMEOUT_MS)
+    wait_samples(page, 10)
+    page.keyboard.up("ArrowRight")
+    assert deg(page, "wrist-commanded") == pytest.approx(frozen, abs=1e-6)
+    tid(page, "target-btn-0").click()  # no simulated reach either
+    wait_samples(page, 5)
+    expect(tid(page, "activity")).to_have_text("")
+    expect(tid(page, "action-log").locator("li[data-kind=estop]")).to_have_count(1)
+
+    tid(page, "rearm").click()
+    expect(tid(page, "estop-banner")).to_be_hidden(timeout=TIMEOUT_MS)
+    expect(state).to_have_attribute("data-state", "active", timeout=TIMEOUT_MS)
+    expect(tid(page, "action-log").locator("li[data-kind=rearm]")).to_have_count(1)
+    # Esc is the keyboard's emergency stop.
+    page.keyboard.press("Escape")
+    expect(tid(page, "estop-banner")).to_be_visible(timeout=TIMEOUT_MS)
+    tid(page, "rearm").click()
+    expect(tid(page, "estop-banner")).to_be_hidden(timeout=TIMEOUT_MS)
+
+
+def test_emergency_stop_is_taken_without_the_control_lease(
+    page: Any, base_url: str, served: Served
+) -> None:
+    """A second operator who does not hold the lease can still stop the arm."""
+    import websockets.sync.client as wsc
+
+    open_console(page, base_url)  # "op" holds the lease now
+    token = login_token(served.auth, "op2")
+    url = base_url.replace("http://", "ws://") + "/ws/control"
+    with wsc.connect(url, additional_headers={"Authorization": f"Bearer {token}"}) as ws:
+        ws.send('{"type": "keydown", "key": "left"}')
+        assert '"ok":false' in ws.recv(timeout=5).replace(" ", "")
+        ws.send('{"type": "estop"}')
+        assert '"ok":true' in ws.recv(timeout=5).replace(" ", "")
+        ws.send('{"type": "rearm"}')  # re-arming is the lease holder's
+        assert '"ok":false' in ws.recv(timeout=5).replace(" ", "")
+    assert served.console._estop
+
+
+def test_shortcut_overlay_opens_with_question_mark(
+    page: Any, base_url: str, served: Served
+) -> None:
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    help_ = tid(page, "help")
+    expect(help_).to_be_hidden()
+    page.keyboard.press("?")
+    expect(help_).to_be_visible()
+    expect(help_).to_contain_text("emergency stop")
+    expect(help_).to_contain_text("rotate the wrist while held")
+    page.keyboard.press("Escape")  # closes the help; it is not an emergency stop
+    expect(help_).to_be_hidden()
+    wait_samples(page, 5)
+    expect(tid(page, "estop-banner")).to_be_hidden()
+    assert not served.console.unit.estopped
+    tid(page, "help-open").click()
+    expect(help_).to_be_visible()
+    tid(page, "help-close").click()
+    expect(help_).to_be_hidden()
+
+
+def test_autonomy_log_and_plain_words(page: Any, base_url: str, served: Served) -> None:
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    log = tid(page, "action-log")
+    expect(log.locator("li[data-kind=autonomous]").first).to_contain_text(
+        "autonomy turned the wrist to 30° for the box", timeout=TIMEOUT_MS
+    )
+    expect(tid(page, "autonomy-detail")).to_have_text("turning the wrist to 30° for the box")
+    expect(tid(page, "class-bars-caption")).to_contain_text("p*")
+    # A manual override shows seconds left, not the server's clock.
+    page.keyboard.down("ArrowLeft")
+    page.keyboard.up("ArrowLeft")
+    expect(tid(page, "autonomy-detail")).to_contain_text("s left", timeout=TIMEOUT_MS)
+    assert "t =" not in tid(page, "autonomy-detail").inner_text()
+    # The uncertainty axis carries its unit.
+    expect(tid(page, "trace-uncertainty")).to_have_attribute("data-unit", "nats")
+    expect(tid(page, "value-entropy").locator("xpath=..")).to_contain_text("nats")
+    import re
+
+    assert re.search(r"\bclass \d", page.locator("main").inner_text()) is None
+
+
+def test_view_presets_move_this_viewers_camera(page: Any, base_url: str, served: Served) -> None:
+    from playwright.sync_api import expect
+
+    from server.viser_view import CAMERA_PRESETS
+
+    open_console(page, base_url)
+    frame = tid(page, "viser-frame")
+    expect(frame).to_have_attribute("src", served.viser.url)
+    names = list(CAMERA_PRESETS)
+    expect(tid(page, "view-presets").locator("button")).to_have_count(len(names))
+    top = names.index("top")
+    tid(page, f"view-preset-{top}").click()
+    from urllib.parse import parse_qs, urlparse
+
+    q = parse_qs(urlparse(frame.get_attribute("src") or "").query)
+    pos, at = CAMERA_PRESETS["top"]
+    assert [float(v) for v in q["initialCameraPosition"][0].split(",")] == list(pos)
+    assert [float(v) for v in q["initialCameraLookAt"][0].split(",")] == list(at)
+    expect(tid(page, f"view-preset-{top}")).to_have_class("on")
+    tid(page, "view-preset-0").click()
+    expect(frame).to_have_attribute("src", served.viser.url)
+
+
+def test_every_page_has_a_favicon(page: Any, served: Served, base_url: str) -> None:
+    missing: list[str] = []
+    page.on("response", lambda r: missing.append(r.url) if r.status == 404 else None)
+    open_console(page, base_url)
+    for path in ("/dashboard.html", "/participant.html", "/login.html"):
+        page.goto(base_url + path)
+        assert (page.locator("link[rel=icon]").get_attribute("href") or "").endswith("favicon.svg")
+    page.goto(base_url + "/favicon.svg")
+    assert "<svg" in page.content()
+    assert missing == [], missing
+
+
+def test_an_observer_sees_view_only_not_a_fault(page: Any, served: Served) -> None:
+    from playwright.sync_api import expect
+
+    browser_login(page, served.url, login_token(served.auth, "obs"))
+    page.goto(served.url + "/")
+    pill = tid(page, "conn-control")
+    expect(pill).to_have_attribute("data-state", "off", timeout=TIMEOUT_MS)
+    expect(pill).to_have_text("view only")
+    expect(tid(page, "estop")).to_be_hidden()
