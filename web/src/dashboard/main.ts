@@ -487,7 +487,7 @@ class Dashboard {
     byTestId<HTMLButtonElement>("btn-undo").disabled = !canRunStudy(this.me) || !s.can_undo;
     setText(
       byTestId("run-timer-note"),
-      s.splits.length >= ACTIONS_PER_SESSION ? "· stopped at the sixth mark" : "",
+      s.splits.length >= ACTIONS_PER_SESSION ? "· at the sixth mark" : "",
     );
     const errKey = `${s.id}:${s.counting_error_list.map((e) => e.seq).join(",")}`;
     const errs = byTestId("run-errors");
