@@ -164,11 +164,22 @@ def _served_page(sized: Any, viewport: dict[str, int], served: Served) -> Any:
 def test_operator_controls_and_arm_state_fit_a_1280x720_laptop(
     sized: Any, served: Served, artifacts: Path
 ) -> None:
+    from playwright.sync_api import expect
+
     page = _served_page(sized, LAPTOP, served)
     page.screenshot(path=str(artifacts / "console-1280x720.png"))
     assert page.evaluate("window.scrollY") == 0
     outside = {t: box for t in OPERATOR_VIEW for ok, box in [in_view(page, t)] if not ok}
     assert outside == {}, f"below the fold or off screen at 1280×720: {outside}"
+    # With the emergency-stop banner (a banner pushes the panels down) they still fit,
+    # Re-arm included.
+    tid(page, "estop").click()
+    expect(tid(page, "estop-banner")).to_be_visible(timeout=TIMEOUT_MS)
+    outside = {
+        t: box for t in (*OPERATOR_VIEW, "rearm") for ok, box in [in_view(page, t)] if not ok
+    }
+    assert outside == {}, f"with the banner, off screen at 1280×720: {outside}"
+    page.screenshot(path=str(artifacts / "console-1280x720-estop.png"))
 
 
 def test_touch_buttons_are_at_the_top_of_a_768x1024_tablet(
