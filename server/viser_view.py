@@ -8,7 +8,7 @@ from the telemetry hub at a capped rate on its own thread, never from the contro
   ``ReachDirector.forearm_pose``), the hand turns with the measured wrist angle, the
   fingers open/close with the gripper;
 * the predicted target gets a halo whose opacity is its calibrated probability, green
-  when it is at or above θ (autonomy may act), amber below.
+  when it is at or above θ (autonomy may act), amber below and always in manual mode.
 
 The view opens framed on the arm and the targets (:data:`CAMERA_PRESETS` ``overview``,
 also what Viser's "reset view" returns to); the console page offers the presets as
@@ -248,16 +248,16 @@ class ViserView:
             halo.visible = False
             text = "no prediction"
         else:
-            color, opacity = halo_style(est.p_calibrated, snap.threshold)
+            # Green only where autonomy may act: never in manual mode.
+            theta = math.inf if snap.mode == "manual" else snap.threshold
+            color, opacity = halo_style(est.p_calibrated, theta)
             x, y, z = (float(c) for c in self._slot_pos[slot])
             halo.position = (x, y, z + 0.06)
             halo.color = color
             halo.opacity = opacity
             halo.visible = True
-            text = (
-                f"**target** {est.target_name}  **p** {est.p_calibrated:.2f} "
-                f"(θ {snap.threshold:.2f})"
-            )
+            rule = "manual: autonomy off" if snap.mode == "manual" else f"θ {snap.threshold:.2f}"
+            text = f"**target** {est.target_name}  **p** {est.p_calibrated:.2f} ({rule})"
         self._h["status"].content = (
             f"{text}  \n**wrist** {tick.arm.wrist_deg:+.0f}°  "
             f"**gripper** {'closed' if tick.arm.gripper_closed else 'open'}  "

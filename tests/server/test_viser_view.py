@@ -71,6 +71,17 @@ def test_low_probability_and_no_estimate(view: _Signalling) -> None:
     assert not halo.visible
 
 
+def test_manual_mode_halo_is_never_green(view: _Signalling) -> None:
+    """In manual mode autonomy never acts, so a confident target is not shown as one."""
+    snap = make_snapshot(2)
+    view.update(replace(snap, mode="manual"))
+    halo = view._h["halo"]
+    assert tuple(halo.color) == vv.HALO_LOW and halo.visible
+    assert "autonomy off" in view._h["status"].content
+    view.update(snap)
+    assert tuple(halo.color) == vv.HALO_OK
+
+
 def test_halo_style() -> None:
     assert vv.halo_style(None, 0.5) == (vv.HALO_LOW, 0.0)
     assert vv.halo_style(0.5, 0.5)[0] == vv.HALO_OK

@@ -173,6 +173,7 @@ function main(me: Me | null): void {
   const settings = new SettingsPanel();
   const rate = new RateMeter();
   const status = byTestId("settings-status");
+  const banner = new StudyBanner();
   let loopHz: number | null = null;
 
   const control = new ReconnectingSocket({
@@ -335,7 +336,6 @@ function main(me: Me | null): void {
   // Health (measured loop rate, device state) and settings (another operator may
   // change them), refreshed every 2 s.
   const healthEl = byTestId("health");
-  const banner = new StudyBanner();
   const poll = (): void => {
     lease?.refresh();
     banner.poll();
