@@ -340,3 +340,30 @@ def test_an_observer_sees_view_only_not_a_fault(page: Any, served: Served) -> No
     expect(pill).to_have_attribute("data-state", "off", timeout=TIMEOUT_MS)
     expect(pill).to_have_text("view only")
     expect(tid(page, "estop")).to_be_hidden()
+
+
+def test_a_key_the_server_released_is_logged_and_shown(
+    page: Any, base_url: str, served: Served
+) -> None:
+    """The page holds → while the server lets go of it (here a release_all from another
+    path, as its heartbeat fail-safe would): the page says so instead of showing the key
+    as held."""
+    from playwright.sync_api import expect
+
+    from server.protocol import ReleaseAll
+
+    open_console(page, base_url)
+    page.keyboard.down("ArrowRight")
+    expect(tid(page, "autonomy-state")).to_have_attribute(
+        "data-state", "suspended", timeout=TIMEOUT_MS
+    )
+    wait_samples(page, 3)
+    expect(tid(page, "action-log").locator("li[data-kind=released]")).to_have_count(0)
+    served.console.control(ReleaseAll(type="release_all"))
+    expect(tid(page, "action-log").locator("li[data-kind=released]")).to_have_count(
+        1, timeout=TIMEOUT_MS
+    )
+    expect(tid(page, "held-keys")).to_have_attribute("data-released", "true")
+    expect(tid(page, "held-keys")).to_contain_text("press it again")
+    page.keyboard.up("ArrowRight")
+    expect(tid(page, "held-keys")).to_have_attribute("data-released", "false")

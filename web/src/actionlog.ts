@@ -58,3 +58,33 @@ export class ActionLog {
     setData(this.list, "count", String(Number(this.list.dataset["count"] ?? 0) + 1));
   }
 }
+
+/**
+ * Notices when the server let go of an arrow key the page still holds (its heartbeat
+ * fail-safe, or a release from elsewhere), from telemetry alone: while an arrow is
+ * held on the server, autonomy is `suspended` with no end time. Once the server has
+ * shown the key held since the press, a tick without that while the page still holds
+ * it means the server released it.
+ */
+export class ReleaseWatch {
+  private confirmed = false;
+  private reported = false;
+
+  constructor(private readonly onRelease: () => void) {}
+
+  observe(m: TelemetryView, arrowHeld: boolean): void {
+    if (!arrowHeld) {
+      this.confirmed = false;
+      this.reported = false;
+      return;
+    }
+    if (m.autonomy === "suspended" && m.suspendedUntil === null) {
+      this.confirmed = true;
+      return;
+    }
+    if (this.confirmed && !this.reported) {
+      this.reported = true;
+      this.onRelease();
+    }
+  }
+}

@@ -10,7 +10,7 @@ import { WristGauge } from "./gauge";
 import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
 import { SettingsPanel } from "./settings";
 import { Traces } from "./traces";
-import { ActionLog } from "./actionlog";
+import { ActionLog, ReleaseWatch } from "./actionlog";
 import { attachShortcuts } from "./help";
 import { StudyBanner } from "./studybanner";
 import {
@@ -247,6 +247,12 @@ function main(me: Me | null): void {
     rearmBtn.blur();
   });
   attachShortcuts(mayControl ? { onEmergencyStop: estop } : {});
+  const releases = new ReleaseWatch(() => {
+    actionLog.add("released", "the server released the arrow key you hold (no heartbeat in time): let go and press it again");
+    setData(heldEl, "released", "true");
+    setText(heldEl, "the server released the key: let go and press it again");
+  });
+  manual.onChange(() => setData(heldEl, "released", "false"));
   const viser = new ViserFrame();
 
   let latest: TelemetryView | null = null;
@@ -312,6 +318,7 @@ function main(me: Me | null): void {
       rate.tick(latestAt);
       traces.push({ ...m, theta: effectiveTheta(m.theta, m.mode) });
       actionLog.observe(m);
+      releases.observe(m, manual.heldKeys.some((k) => k !== "space"));
       picker.reaching(msg.reach.active ? msg.reach.target : null);
       if (document.body.classList.contains("stale")) checkStale();
       if (!scheduled) {
