@@ -367,3 +367,21 @@ def test_a_key_the_server_released_is_logged_and_shown(
     expect(tid(page, "held-keys")).to_contain_text("press it again")
     page.keyboard.up("ArrowRight")
     expect(tid(page, "held-keys")).to_have_attribute("data-released", "false")
+
+
+def test_a_lease_refusal_is_shown_in_plain_words(
+    page: Any, base_url: str, served: Served, sized: Any
+) -> None:
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)  # "op" takes the free lease
+    expect(tid(page, "lease-holder")).to_have_text("op (you)", timeout=TIMEOUT_MS)
+    other = sized({"width": 1280, "height": 720})
+    browser_login(other, served.url, login_token(served.auth, "op2"))
+    open_console(other, served.url)
+    other.keyboard.press("Space")
+    status = tid(other, "settings-status")
+    expect(status).to_contain_text(
+        'op has control of the arm: use "Request control"', timeout=TIMEOUT_MS
+    )
+    assert "/api/" not in status.inner_text()
