@@ -78,7 +78,11 @@ def sized(browser: Any) -> Iterator[Any]:
 
 
 def in_view(page: Any, testid: str) -> tuple[bool, dict[str, float]]:
-    box = tid(page, testid).bounding_box()
+    """Whether the element is inside the viewport as it is (no scrolling)."""
+    loc = tid(page, testid)
+    if loc.count() == 0:
+        return False, {}
+    box = loc.bounding_box()
     vp = page.viewport_size
     ok = (
         box is not None
@@ -100,7 +104,6 @@ def test_manual_mode_shows_the_effective_theta_and_that_autonomy_is_off(
     expect(tid(page, "predicted-prob")).to_have_attribute(
         "data-confident", "true", timeout=TIMEOUT_MS
     )
-    expect(tid(page, "effective-theta")).to_contain_text("θ = 0.500")
     tid(page, "mode-manual").click()
     # The loop uses θ = 1: the page says so, and the confident-green p̂ goes grey.
     expect(tid(page, "value-theta")).to_have_text("1.000", timeout=TIMEOUT_MS)
@@ -119,6 +122,7 @@ def test_manual_mode_shows_the_effective_theta_and_that_autonomy_is_off(
     tid(page, "mode-shared").click()
     expect(tid(page, "value-theta")).to_have_text("0.500", timeout=TIMEOUT_MS)
     expect(tid(page, "autonomy-state")).to_have_attribute("data-off", "false")
+    expect(tid(page, "effective-theta")).to_contain_text("θ = 0.500")
 
 
 def test_the_console_says_a_study_session_runs_and_which_mode_it_set(
