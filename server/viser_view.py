@@ -223,8 +223,11 @@ class ViserView:
             color=(255, 140, 0),
             wxyz=mat_to_quat(cv_axes),
         )
-        self._h["status"] = srv.gui.add_markdown("waiting for the control loop")
-        # The console page shows the same numbers; the panel would cover the scene.
+        # The console page shows the same numbers; the panel would cover the scene: it
+        # starts minimized, and the status sits in a closed folder (what a narrow iframe,
+        # where Viser uses its bottom sheet, shows of it).
+        with srv.gui.add_folder("Status", expand_by_default=False):
+            self._h["status"] = srv.gui.add_markdown("waiting for the control loop")
         srv.gui.main_panel.minimize()
 
     # -- updates -----------------------------------------------------------------------------
