@@ -8,7 +8,14 @@ from the telemetry hub at a capped rate on its own thread, never from the contro
   ``ReachDirector.forearm_pose``), the hand turns with the measured wrist angle, the
   fingers open/close with the gripper;
 * the predicted target gets a halo whose opacity is its calibrated probability, green
-  when it is at or above θ (autonomy may act), amber below.
+  when it is at or above θ (autonomy may act), amber below and always in manual mode.
+
+The view opens framed on the arm and the targets (:data:`CAMERA_PRESETS` ``overview``,
+also what Viser's "reset view" returns to); the console page offers the presets as
+buttons (it reloads its iframe with Viser's ``initialCameraPosition`` /
+``initialCameraLookAt`` URL parameters, so a preset moves only that viewer's camera).
+Viser's own control panel is minimized and its logo and share button hidden: the
+console shows the same numbers.
 
 Offline: the pinned viser wheel ships its web client prebuilt and, installed
 non-editable, only checks that the build exists; :func:`check_viser_client` refuses to
@@ -40,6 +47,21 @@ FOREARM_LENGTH = 0.26
 FOREARM_RADIUS = 0.035
 HALO_OK = (40, 200, 90)
 HALO_LOW = (255, 170, 0)
+
+
+# --------------------------------------------------------------------------- viewpoints
+
+#: Camera presets (world metres, z up): position and the point looked at, framed on the
+#: seated user's forearm (y ≈ −0.8 m, z ≈ 1.1 m) and the target row on the table
+#: (y ≈ −0.05 m, z = 0.75 m, x within ±0.26 m). ``overview`` is the default.
+CAMERA_PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
+    "overview": ((0.6, -1.4, 1.45), (0.0, -0.4, 0.86)),
+    "behind user": ((0.0, -1.45, 1.35), (0.0, -0.05, 0.8)),
+    "side": ((1.35, -0.42, 1.05), (0.0, -0.42, 0.9)),
+    "top": ((0.0, -0.6, 2.2), (0.0, -0.38, 0.78)),
+}
+#: Vertical field of view of the default camera (Viser's own default is 75°).
+CAMERA_FOV_DEG = 50.0
 
 
 # --------------------------------------------------------------------------- geometry
@@ -91,6 +113,8 @@ def check_viser_client() -> Path:
 class ViserView:
     """See the module docstring. ``start()`` serves; ``stop()`` ends the thread and server."""
 
+    camera_presets = CAMERA_PRESETS
+
     def __init__(
         self,
         hub: TelemetryHub[Snapshot],
@@ -137,6 +161,11 @@ class ViserView:
 
         srv = self.server
         srv.scene.set_up_direction("+z")
+        position, look_at = CAMERA_PRESETS["overview"]
+        srv.initial_camera.position = position
+        srv.initial_camera.look_at = look_at
+        srv.initial_camera.fov = math.radians(CAMERA_FOV_DEG)
+        srv.gui.configure_theme(show_logo=False, show_share_button=False)
         tx, ty = S.TABLE_SIZE[0] / 2, S.TABLE_SIZE[1] / 2
         top = S.Part(
             "box", (tx, ty, S.TABLE_THICKNESS / 2), (0, 0, S.TABLE_TOP_Z - S.TABLE_THICKNESS / 2)
@@ -194,7 +223,12 @@ class ViserView:
             color=(255, 140, 0),
             wxyz=mat_to_quat(cv_axes),
         )
-        self._h["status"] = srv.gui.add_markdown("waiting for the control loop")
+        # The console page shows the same numbers; the panel would cover the scene: it
+        # starts minimized, and the status sits in a closed folder (what a narrow iframe,
+        # where Viser uses its bottom sheet, shows of it).
+        with srv.gui.add_folder("Status", expand_by_default=False):
+            self._h["status"] = srv.gui.add_markdown("waiting for the control loop")
+        srv.gui.main_panel.minimize()
 
     # -- updates -----------------------------------------------------------------------------
     def update(self, snap: Snapshot) -> None:
@@ -217,16 +251,16 @@ class ViserView:
             halo.visible = False
             text = "no prediction"
         else:
-            color, opacity = halo_style(est.p_calibrated, snap.threshold)
+            # Green only where autonomy may act: never in manual mode.
+            theta = math.inf if snap.mode == "manual" else snap.threshold
+            color, opacity = halo_style(est.p_calibrated, theta)
             x, y, z = (float(c) for c in self._slot_pos[slot])
             halo.position = (x, y, z + 0.06)
             halo.color = color
             halo.opacity = opacity
             halo.visible = True
-            text = (
-                f"**target** {est.target_name}  **p** {est.p_calibrated:.2f} "
-                f"(θ {snap.threshold:.2f})"
-            )
+            rule = "manual: autonomy off" if snap.mode == "manual" else f"θ {snap.threshold:.2f}"
+            text = f"**target** {est.target_name}  **p** {est.p_calibrated:.2f} ({rule})"
         self._h["status"].content = (
             f"{text}  \n**wrist** {tick.arm.wrist_deg:+.0f}°  "
             f"**gripper** {'closed' if tick.arm.gripper_closed else 'open'}  "

@@ -173,6 +173,8 @@ def test_postgresql_kill_one_console_of_two_mid_session(pg_url: str) -> None:
                 assert c.post(f"/api/sessions/{s1['id']}/mark").status_code == 200
             done = c.post(f"/api/sessions/{s1['id']}/stop").json()
             assert done["status"] == "completed" and done["marks"] == 6
+            for _ in range(4):  # a session counts in the results with all six marks
+                assert cb.post(f"/api/sessions/{s2['id']}/mark").status_code == 200
             assert cb.post(f"/api/sessions/{s2['id']}/stop").json()["status"] == "completed"
             res = cb.get("/api/participants").json()  # the dashboard's view from either
             assert [(x["code"], x["completed"]) for x in res] == [("P01", 1), ("P02", 1)]
@@ -215,6 +217,8 @@ def test_postgresql_server_crash_keeps_acknowledged_events(
         finally:
             other.close()
             db2.close()
+        for _ in range(3):  # all six marks: a session with fewer is stopped as incomplete
+            svc.mark(s.id)
         assert svc.stop(s.id).status == "completed"
         assert [k for _, k, _ in events_on_disk(pg_url, s.id)][-2:] == ["mark", "stop"]
     finally:
