@@ -26,9 +26,10 @@ def test_mean_and_sd_keep_the_tree_and_skip_per_run_tables() -> None:
     assert sd["accuracy"]["Clean"]["BMLP"] == pytest.approx(0.0)
     assert "reliability" not in mean["calibration"]["Clean"]["BMLP"]
     # A number that is NaN in every seed (no threshold with NPC < 2) stays NaN.
-    assert mean["decision"]["Clean"]["GRU"]["best_sr_npc_lt2"] != mean["decision"]["Clean"]["GRU"][
-        "best_sr_npc_lt2"
-    ]
+    assert (
+        mean["decision"]["Clean"]["GRU"]["best_sr_npc_lt2"]
+        != mean["decision"]["Clean"]["GRU"]["best_sr_npc_lt2"]
+    )
 
 
 def test_margins_are_positive_exactly_when_the_claims_hold() -> None:
