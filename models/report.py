@@ -636,6 +636,19 @@ def render_seed_summary(summary: Mapping[str, Any]) -> str:
     out += _tables_i_ii(mean, sd, (summary.get("run") or {}).get("n_bins", 10))
     out += ["<h2>The paper's findings</h2>", _table_claims(summary.get("claims") or [])]
     out += ["<h2>Uncertainty by artifact (Noisy set)</h2>", _table_artifacts(mean, sd)]
+    out += [
+        "<h2>Ablation — what the calibration network gains (ECE, mean ± sd)</h2>",
+        "<p class='note'>The same validation split fits every calibrator: max p* as is, "
+        "temperature scaling, isotonic regression, and the calibration network fed only one "
+        "of the three uncertainties. Where the ECE finding fails, these rows say whether the "
+        "uncertainties or the baselines' own calibration decide it.</p>",
+    ]
+    posthoc: Mapping[str, Any] = mean.get("posthoc") or {}
+    posthoc_sd: Mapping[str, Any] = sd.get("posthoc") or {}
+    for method, block in posthoc.items():
+        out.append(f"<h3>{html.escape(_POSTHOC_TITLES.get(method, method))}</h3>")
+        out.append(_table_ece(block, sd=posthoc_sd.get(method)))
+    out += ["<h2>Decision making (seed means)</h2>", _table_decision(mean)]
     links = "".join(
         f"<li><a href='{html.escape(str(p))}'>{html.escape(str(p))}</a></li>"
         for p in (summary.get("reports") or [])
