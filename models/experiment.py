@@ -277,15 +277,17 @@ def uncertainty_by_artifact(
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """Mean uncertainties per artifact kind: ``{model: {row: {measure: mean, "n": n}}}``.
 
-    Rows: ``Clean evident`` (the evident frames of Clean, no artifact), then each artifact
-    kind of the Noisy set (all its frames carrying that artifact, any segment) and the Noisy
-    set's frames without one. Needs the ``artifact`` label column; empty without it.
+    Rows: ``Clean evident`` (the evident frames of Clean, no artifact), then the evident
+    frames of the Noisy set by artifact kind (``none`` included): like-for-like, since
+    non-evident frames carry a high uncertainty of their own whatever the artifact. Needs
+    the ``artifact`` label column; empty without it.
     """
     out: dict[str, dict[str, dict[str, Any]]] = {}
     noisy_lab = labels_by_set.get("Noisy")
     if noisy_lab is None or "artifact" not in noisy_lab or "Noisy" not in results:
         return out
     art = np.asarray(noisy_lab["artifact"]).astype(str)
+    noisy_ev = np.asarray(noisy_lab["evident"], dtype=bool)
     clean_lab = labels_by_set.get("Clean")
     for model, fr in results["Noisy"].items():
         rows: dict[str, dict[str, Any]] = {}
@@ -294,9 +296,9 @@ def uncertainty_by_artifact(
             ev = np.asarray(clean_lab["evident"], dtype=bool)
             rows["Clean evident"] = _measure_means(clean, ev)
         for kind in ARTIFACT_ORDER:
-            mask = art == kind
+            mask = (art == kind) & noisy_ev
             if mask.any():
-                rows[f"Noisy {kind}"] = _measure_means(fr, mask)
+                rows[f"Noisy evident, {kind}"] = _measure_means(fr, mask)
         out[model] = rows
     return {m: out[m] for m in MODELS if m in out}
 

@@ -228,3 +228,31 @@ def test_tables_come_out_in_canonical_order() -> None:
     assert list(m["accuracy"]) == ["Clean", "Noisy", "UfBg", "GrTj", "InSf"]
     assert list(m["calibration"]["Clean"]) == ["BMLP", "BGRU", "MLP", "GRU"]
     assert list(m["posthoc"]["raw"]) == ["Clean", "Noisy", "UfBg", "GrTj", "InSf"]
+
+
+@pytest.mark.slow
+def test_seeds_merge_and_the_same_seed_gives_the_same_metrics(tmp_path: Path) -> None:
+    """``--seeds`` writes one run per seed and a mean ± sd summary; a separate run with
+    the same seed on the same dataset reproduces that seed's metrics exactly."""
+    import json
+
+    from grasp.cli import main
+
+    common = ["experiment", "--preset", "tiny", "--backbone", "random", "--no-progress"]
+    multi = tmp_path / "multi"
+    assert main([*common, "--out", str(multi), "--seeds", "0,1"]) == 0
+    summary = json.loads((multi / "metrics.json").read_text())
+    assert summary["kind"] == "seed-summary" and summary["seeds"] == [0, 1]
+    assert set(summary["mean"]["accuracy"]) == {"Clean", "Noisy", "UfBg", "GrTj", "InSf"}
+    assert {c["seeds"] for c in summary["claims"]} == {2}
+    html = (multi / "report.html").read_text()
+    assert html.index("Table I") < html.index("findings") < html.index("Run settings")
+    one = tmp_path / "one"
+    argv = [*common, "--out", str(one), "--seed", "0", "--dataset", str(multi / "dataset")]
+    assert main(argv) == 0
+    a = json.loads((multi / "seed-0" / "metrics.json").read_text())
+    b = json.loads((one / "metrics.json").read_text())
+    for doc in (a, b):
+        doc.pop("run")
+        doc.pop("figures")
+    assert a == b
