@@ -49,8 +49,9 @@ def test_sigma_squared_is_high_only_in_the_noisy_region() -> None:
 @pytest.mark.slow
 def test_artifacts_raise_data_uncertainty_on_rendered_frames(tmp_path) -> None:
     """On a small rendered dataset (the quick preset's training, validation and Noisy splits
-    at 96 px) with the shipped ImageNet backbone, occluded and motion-blurred frames get a
-    clearly higher data uncertainty than clean evident frames (measured: about 6× and 8×)."""
+    at 96 px) with the shipped ImageNet backbone, occluded and motion-blurred evident frames
+    get a clearly higher data uncertainty than clean evident frames (measured: 1.9× and
+    2.3×)."""
     from models.backbone import Backbone
     from models.train import load_feature_set
     from sim.dataset import generate, load_split
