@@ -56,8 +56,9 @@ class ConsoleBackend(Protocol):
 
     def health(self) -> Health: ...
 
-    def control(self, msg: AnyControl) -> ControlAck:
-        """Forward one operator message to the loop; cheap, never blocks."""
+    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+        """Forward one operator message to the loop; cheap, never blocks. ``source``
+        names the control connection it came from (``None``: every connection)."""
         ...
 
 
@@ -96,7 +97,7 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
 
     def release_keys_on_lease_change(action: str, by: str, state: LeaseState) -> None:
         # A new holder starts from rest: nothing the previous one held stays pressed.
-        backend.control(ReleaseAll(type="release_all"))
+        backend.control(ReleaseAll(type="release_all"), source=None)
 
     auth.lease.add_listener(release_keys_on_lease_change)
     install_one_time_login(app, auth)

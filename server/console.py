@@ -403,7 +403,9 @@ class Console:
             log.info("settings: %s", new.model_dump())
             return new
 
-    def control(self, msg: AnyControl) -> ControlAck:
+    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+        """``source`` names the connection (held keys and heartbeats are tracked per
+        connection); ``None`` with ``release_all`` releases the keys of every one."""
         err: str | None = None
         for listener in self.control_listeners:
             try:
@@ -411,9 +413,13 @@ class Console:
             except Exception:
                 log.exception("control listener %r failed", listener)
         if isinstance(msg, KeyDown | KeyUp):
-            self.loop.submit(InputEvent(kind=msg.type, key=msg.key, t=self._clock()))
-        elif msg.type in ("heartbeat", "release_all"):
-            self.loop.submit(InputEvent(kind=msg.type, t=self._clock()))
+            self.loop.submit(
+                InputEvent(kind=msg.type, key=msg.key, t=self._clock(), source=source or "")
+            )
+        elif msg.type == "heartbeat":
+            self.loop.submit(InputEvent(kind="heartbeat", t=self._clock(), source=source or ""))
+        elif msg.type == "release_all":
+            self.loop.submit(InputEvent(kind="release_all", t=self._clock(), source=source))
         elif isinstance(msg, SelectTarget | ScriptedRun | StopRun):
             if self.director is None:
                 err = "reaches are simulated; start the console with --devices sim"

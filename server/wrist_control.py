@@ -17,14 +17,20 @@ Rules:
   the predicted object's predefined grasp angle.
 - Pure manual control ("manual" mode) is the same unit with θ = 1: it never moves the
   wrist by itself (a calibrated probability of exactly 1.0 does not count either).
-- Heartbeat: the client sends input events or heartbeats; when none has arrived for
-  ``heartbeat_timeout_s`` while an arrow is held, the arrow is released at the moment
-  the timeout expired, so a held arrow stops within that bound when the client goes
-  silent. ``release_all`` (window lost focus) releases every key.
+- Heartbeat, per connection: every input event carries the ``source`` it came from
+  (one control connection). Held keys and the time of the last input are tracked per
+  source; when a source that holds an arrow has sent nothing for
+  ``heartbeat_timeout_s``, *its* keys are released at the moment the timeout expired,
+  so a held arrow stops within that bound when its client goes silent, whatever other
+  connections keep sending. A key held by several sources stays held until every one
+  of them released it. ``release_all`` releases the keys of its source (window lost
+  focus, connection closed); with ``source`` None (lease change) it releases every key.
+  Each release the unit made by itself is reported once by :meth:`take_expired`.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -33,6 +39,8 @@ from typing import Literal
 from core.errors import UserError
 from hardware.base import ServoCommand
 from models.estimate import Estimate
+
+log = logging.getLogger(__name__)
 
 WRIST_MIN_DEG = -90.0
 WRIST_MAX_DEG = 90.0
@@ -56,12 +64,24 @@ class InputEvent:
     kind: EventKind
     key: Key | None = None
     t: float = 0.0
+    source: str | None = ""  # the connection it came from; None only for release_all
 
     def __post_init__(self) -> None:
         if self.kind not in ("keydown", "keyup", "heartbeat", "release_all"):
             raise ValueError(f"unknown input event kind {self.kind!r}")
         if self.kind in ("keydown", "keyup") and self.key not in ("space", "left", "right"):
             raise ValueError(f"{self.kind} needs key 'space', 'left' or 'right', got {self.key!r}")
+        if self.source is None and self.kind != "release_all":
+            raise ValueError(f"{self.kind} needs a source; only release_all may have none")
+
+
+@dataclass(frozen=True, slots=True)
+class ExpiredKeys:
+    """Keys the unit released by itself because ``source`` went silent."""
+
+    source: str
+    keys: frozenset[str]
+    at: float
 
 
 class AutonomyState(StrEnum):
@@ -134,9 +154,10 @@ class WristControlUnit:
         self._cfg = cfg
         self._wrist = _clamp(float(initial_wrist_deg))
         self._gripper = bool(initial_gripper_closed)
-        self._held: set[str] = set()
+        self._held_by: dict[str, set[str]] = {}  # source → keys it holds
         self._integrated_to: float | None = None  # time up to which arrow motion is applied
-        self._last_input: float | None = None
+        self._last_input: dict[str, float] = {}  # source → time of its last input
+        self._expired: list[ExpiredKeys] = []
         self._last_manual_end: float | None = None  # last time a manual wrist command ended
         self._measured: float | None = None
         self._status = AutonomyStatus(AutonomyState.BLOCKED, None, "no estimate yet")
@@ -179,8 +200,24 @@ class WristControlUnit:
         return ServoCommand(wrist_deg=self._wrist, gripper_closed=self._gripper)
 
     @property
+    def _held(self) -> frozenset[str]:
+        """Every key held by any source."""
+        out: set[str] = set()
+        for keys in self._held_by.values():
+            out |= keys
+        return frozenset(out)
+
+    @property
     def held_keys(self) -> frozenset[str]:
-        return frozenset(self._held)
+        return self._held
+
+    def held_by(self, source: str) -> frozenset[str]:
+        return frozenset(self._held_by.get(source, ()))
+
+    def take_expired(self) -> list[ExpiredKeys]:
+        """The keys released by the heartbeat timeout since the last call (oldest first)."""
+        out, self._expired = self._expired, []
+        return out
 
     def suspended_until(self) -> float | None:
         """End of the current suspension: None while no manual wrist command was made;
@@ -196,35 +233,39 @@ class WristControlUnit:
         """Apply one operator input that arrived at ``now``."""
         self._expire_heartbeat(now)
         self._integrate(now)
-        self._last_input = now
+        src = event.source
+        if src is None:  # release_all of every source (checked in InputEvent)
+            self._release(list(self._held_by), now)
+            return
+        self._last_input[src] = now
         if event.kind == "heartbeat":
             return
         if event.kind == "release_all":
-            self._release_arrows(now)
-            self._held.clear()
+            self._release([src], now)
             return
         key = event.key
         assert key is not None  # checked in InputEvent
+        mine = self._held_by.setdefault(src, set())
         if event.kind == "keydown":
-            if key in self._held:
+            if key in mine:
                 return  # auto-repeat
-            self._held.add(key)
+            held_before = self._held
+            mine.add(key)
+            if key in held_before:
+                return  # another connection holds it already: nothing new happens
             if key == "space":
                 self._gripper = not self._gripper
             else:
-                if not (self._held - {key}) & _ARROW_SIGN.keys() and self._measured is not None:
+                if not held_before & _ARROW_SIGN.keys() and self._measured is not None:
                     # Start manual rotation from where the wrist actually is.
                     self._wrist = _clamp(self._measured)
                 self._integrated_to = now
         else:  # keyup
-            if key not in self._held:
+            if key not in mine:
                 return
-            if key in _ARROW_SIGN:
-                self._held.discard(key)
-                if not self._held & _ARROW_SIGN.keys():
-                    self._last_manual_end = now
-            else:
-                self._held.discard(key)
+            mine.discard(key)
+            if key in _ARROW_SIGN and not self._held & _ARROW_SIGN.keys():
+                self._last_manual_end = now
 
     def update(
         self,
@@ -298,17 +339,32 @@ class WristControlUnit:
             )
         self._integrated_to = now
 
-    def _release_arrows(self, at: float) -> None:
-        if self._held & _ARROW_SIGN.keys():
-            self._integrate(at)
-            for k in _ARROW_SIGN:
-                self._held.discard(k)
+    def _release(self, sources: list[str], at: float) -> None:
+        """Release every key of ``sources`` at time ``at``."""
+        arrows_before = bool(self._held & _ARROW_SIGN.keys())
+        self._integrate(at)
+        for src in sources:
+            self._held_by.pop(src, None)
+        if arrows_before and not self._held & _ARROW_SIGN.keys():
             self._last_manual_end = at
 
     def _expire_heartbeat(self, now: float) -> None:
-        if self._last_input is None or not self._held & _ARROW_SIGN.keys():
-            return
-        deadline = self._last_input + self._cfg.heartbeat_timeout_s
-        if now > deadline:
-            self._release_arrows(deadline)
-            self._held.clear()
+        timeout = self._cfg.heartbeat_timeout_s
+        due = sorted(
+            (self._last_input.get(src, -math.inf) + timeout, src)
+            for src, keys in self._held_by.items()
+            if keys & _ARROW_SIGN.keys()
+        )
+        for deadline, src in due:
+            if now <= deadline:
+                break
+            keys = frozenset(self._held_by.get(src, ()))
+            at = max(deadline, self._integrated_to or deadline)
+            self._release([src], at)
+            self._expired.append(ExpiredKeys(src, keys, at))
+            log.info("released %s of %s: no input for %.2f s", sorted(keys), src, timeout)
+        # Forget sources that hold nothing and went silent long ago (bounded memory).
+        for src in [s for s, t in self._last_input.items() if now - t > 60.0]:
+            if not self._held_by.get(src):
+                self._last_input.pop(src, None)
+                self._held_by.pop(src, None)

@@ -6,6 +6,7 @@ the control lease has messages forwarded. Connecting takes the lease when it is 
 
 from __future__ import annotations
 
+import itertools
 import logging
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
@@ -18,6 +19,7 @@ from server.routes.deps import ConsoleDep
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["control"])
+_connection_ids = itertools.count(1)
 
 
 def _first_error(e: ValidationError) -> str:
@@ -32,6 +34,9 @@ async def control_ws(ws: WebSocket, console: ConsoleDep, user: WsController, aut
     # A lease change is audited (a committed write): on the thread pool.
     await run_in_threadpool(auth.lease.acquire_if_free, user.username, user.role)
     session = SessionCheck(ws, user)
+    # Held keys and heartbeats are tracked per connection: a silent connection releases
+    # its own keys even while another connection of the same user keeps sending.
+    source = f"{user.username}/{next(_connection_ids)}"
     try:
         while True:
             text = await ws.receive_text()
@@ -44,7 +49,7 @@ async def control_ws(ws: WebSocket, console: ConsoleDep, user: WsController, aut
                 ack = ControlAck(type="ack", ok=False, for_type=None, error=_first_error(e))
             else:
                 if auth.lease.holds(user.username):
-                    ack = console.control(msg)
+                    ack = console.control(msg, source=source)
                 else:
                     holder = auth.lease.state.holder or "nobody"
                     ack = ControlAck(
@@ -59,5 +64,4 @@ async def control_ws(ws: WebSocket, console: ConsoleDep, user: WsController, aut
         pass
     finally:
         # Fail-safe: a control client that leaves must not leave a key held.
-        if auth.lease.holds(user.username):
-            console.control(ReleaseAll(type="release_all"))
+        console.control(ReleaseAll(type="release_all"), source=source)

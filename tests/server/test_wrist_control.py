@@ -295,3 +295,45 @@ def test_manual_mode_never_moves_by_itself(steps) -> None:  # type: ignore[no-un
             assert after == before
 
     run(steps, WristConfig(grasp_angles=dict(ANGLES), mode="manual"), check)
+
+
+# --------------------------------------------------------------------------- per connection
+
+
+def test_silent_connection_releases_its_arrow_although_another_sends_heartbeats() -> None:
+    u = unit(manual_rate_deg_s=60.0, heartbeat_timeout_s=0.25)
+    u.handle(InputEvent("keydown", "right", source="tab1"), 0.0)
+    # tab1 freezes; tab2 (same user) keeps sending heartbeats.
+    for i in range(1, 13):
+        u.handle(InputEvent("heartbeat", source="tab2"), i * 0.1)
+    cmd = u.update(None, 1.25)
+    assert cmd.wrist_deg == pytest.approx(15.0)  # 0.25 s at 60 °/s, then released
+    assert u.held_keys == frozenset()
+    (expired,) = u.take_expired()
+    assert (expired.source, expired.keys, expired.at) == ("tab1", frozenset({"right"}), 0.25)
+    assert u.take_expired() == []
+
+
+def test_key_held_by_two_connections_stays_held_until_both_release() -> None:
+    u = unit(manual_rate_deg_s=60.0, heartbeat_timeout_s=0.25)
+    u.handle(InputEvent("keydown", "right", source="a"), 0.0)
+    u.handle(InputEvent("keydown", "right", source="b"), 0.05)  # not twice the rate
+    u.handle(InputEvent("keyup", "right", source="a"), 0.1)
+    assert u.held_keys == frozenset({"right"})
+    for i in range(2, 6):
+        u.handle(InputEvent("heartbeat", source="b"), i * 0.1)
+    u.handle(InputEvent("keyup", "right", source="b"), 0.5)
+    assert u.update(None, 0.6).wrist_deg == pytest.approx(30.0)
+    assert u.take_expired() == []
+
+
+def test_release_all_of_one_source_keeps_the_other_and_none_releases_every_one() -> None:
+    u = unit(heartbeat_timeout_s=5.0)
+    u.handle(InputEvent("keydown", "left", source="a"), 0.0)
+    u.handle(InputEvent("keydown", "space", source="b"), 0.0)
+    u.handle(InputEvent("release_all", source="a"), 0.1)
+    assert u.held_keys == frozenset({"space"})
+    u.handle(InputEvent("release_all", source=None), 0.2)
+    assert u.held_keys == frozenset()
+    with pytest.raises(ValueError):
+        InputEvent("heartbeat", source=None)

@@ -190,3 +190,30 @@ def test_camera_websocket_sends_jpeg(serve) -> None:  # type: ignore[no-untyped-
         assert isinstance(a, bytes) and a[:2] == b"\xff\xd8" and a != b
 
     asyncio.run(main())
+
+
+def test_frozen_tab_releases_its_arrow_although_another_tab_sends_heartbeats(serve) -> None:  # type: ignore[no-untyped-def]
+    """Two control connections of one user: the one that holds → goes silent, the
+    other keeps sending heartbeats; the arrow must still stop at the timeout."""
+    s = serve(heartbeat_timeout_s=0.25, manual_rate_deg_s=60.0)
+
+    async def main() -> None:
+        async with (
+            connect(f"{s.ws}/ws/telemetry", additional_headers=s.headers) as tel,
+            connect(f"{s.ws}/ws/control", additional_headers=s.headers) as frozen,
+            connect(f"{s.ws}/ws/control", additional_headers=s.headers) as other,
+        ):
+            await tel.recv()
+            assert (await _send(frozen, {"type": "keydown", "key": "right"})).ok
+            t0 = time.monotonic()
+            await _until(tel, lambda m: m.autonomy.state == "suspended")
+            # `frozen` now sends nothing; `other` sends heartbeats for 1.2 s.
+            while time.monotonic() - t0 < 1.2:
+                assert (await _send(other, {"type": "heartbeat"})).ok
+                await asyncio.sleep(0.05)
+            assert s.console.unit.held_keys == frozenset()
+            m = await _telemetry(tel)
+            # 0.25 s at 60 °/s plus scheduling slack, not 1.2 s of rotation (72°).
+            assert m.wrist.commanded_deg < 30.0
+
+    asyncio.run(main())
