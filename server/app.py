@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import socket
 import threading
 from collections.abc import AsyncIterator
@@ -17,8 +18,9 @@ from pathlib import Path
 from typing import Protocol
 
 import uvicorn
-from fastapi import FastAPI
-from fastapi.responses import HTMLResponse
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.auth.lease import LeaseState
@@ -68,6 +70,35 @@ _NO_CLIENT = """<!doctype html><html><head><meta charset="utf-8"><title>Grasp Co
 then reload. The API is documented at <a href="/docs">/docs</a>.</p></body></html>"""
 
 
+def _json_safe(v: object) -> object:
+    """``v`` as JSON: non-finite floats and other objects become their text."""
+    if isinstance(v, bool | int | str) or v is None:
+        return v
+    if isinstance(v, float):
+        return v if math.isfinite(v) else str(v)
+    if isinstance(v, list | tuple):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _json_safe(x) for k, x in v.items()}
+    return str(v)
+
+
+async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422 reply, made safe to serialise: the offending input is not echoed
+    (it may be NaN, 1e400 or megabytes long), context values are text."""
+    assert isinstance(exc, RequestValidationError)
+    detail = [
+        {
+            "type": e.get("type"),
+            "loc": _json_safe(e.get("loc", ())),
+            "msg": str(e.get("msg", "invalid")),
+            **({"ctx": _json_safe(e["ctx"])} if "ctx" in e else {}),
+        }
+        for e in exc.errors()
+    ]
+    return JSONResponse(status_code=422, content={"detail": detail})
+
+
 def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = None) -> FastAPI:
     """The console's FastAPI app. Serves ``web_dist`` at ``/`` when it holds a build.
 
@@ -100,6 +131,7 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
         backend.control(ReleaseAll(type="release_all"), source=None)
 
     auth.lease.add_listener(release_keys_on_lease_change)
+    app.add_exception_handler(RequestValidationError, _validation_error)
     install_one_time_login(app, auth)
     routers = (health, settings, telemetry, control, camera, auth_routes, study)
     for r in routers:

@@ -21,9 +21,11 @@ with); they are comparable with each other, not with the browser's clock.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic_core import PydanticCustomError
 
 PROTOCOL_VERSION = 1
 
@@ -37,6 +39,38 @@ class _Wire(BaseModel):
     """Base of every wire model: unknown fields are rejected, nothing is coerced silently."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _Input(_Wire):
+    """Base of every message a client sends: strict types (``true`` is not 1.0, ``"0.5"``
+    is not a number) and finite numbers only (NaN, ±Infinity and 1e400 are refused)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+def _between(lo: float, hi: float, what: str, unit: str = "") -> Callable[[float], float]:
+    """A validator refusing (never clamping) values outside [lo, hi], naming the range."""
+
+    def check(v: float) -> float:
+        if not lo <= v <= hi:
+            raise PydanticCustomError(
+                "out_of_range",
+                "{what} must be between {lo} and {hi}{unit}, got {v}{unit}",
+                {"what": what, "lo": f"{lo:g}", "hi": f"{hi:g}", "unit": unit, "v": f"{v:g}"},
+            )
+        return v
+
+    return check
+
+
+#: Upper bound of every integer a client sends (ids, seeds, targets): SQLite's INTEGER.
+MAX_INT = 2**63 - 1
+
+#: Longest explicit target list of a scripted run (as many as ``count`` allows).
+MAX_RUN_LENGTH = 100
+
+#: Largest ``/ws/control`` text message accepted (bytes of UTF-8).
+MAX_CONTROL_MESSAGE = 16 * 1024
 
 
 # --------------------------------------------------------------------------- telemetry
@@ -146,49 +180,51 @@ class HelloMessage(_Wire):
 # --------------------------------------------------------------------------- control
 
 
-class KeyDown(_Wire):
+class KeyDown(_Input):
     """A key went down. Clients must not send auto-repeats (the server ignores them)."""
 
     type: Literal["keydown"]
     key: Key
 
 
-class KeyUp(_Wire):
+class KeyUp(_Input):
     type: Literal["keyup"]
     key: Key
 
 
-class Heartbeat(_Wire):
+class Heartbeat(_Input):
     """Sent by the operator page at least every 100 ms while any key is held; when
     heartbeats stop, the server releases held keys (fail-safe)."""
 
     type: Literal["heartbeat"]
 
 
-class ReleaseAll(_Wire):
+class ReleaseAll(_Input):
     """Release every held key (e.g. the window lost focus)."""
 
     type: Literal["release_all"]
 
 
-class SelectTarget(_Wire):
+class SelectTarget(_Input):
     """Demo: the simulated user reaches for object ``target``."""
 
     type: Literal["select_target"]
-    target: int = Field(ge=0)
+    target: int = Field(ge=0, le=MAX_INT)
 
 
-class ScriptedRun(_Wire):
+class ScriptedRun(_Input):
     """Demo: a sequence of reaches. ``targets`` null ⇒ the server picks
     ``count`` targets (seeded by ``seed``)."""
 
     type: Literal["scripted_run"]
-    targets: list[Annotated[int, Field(ge=0)]] | None = None
-    count: int = Field(default=6, ge=1, le=100)
-    seed: int = 0
+    targets: list[Annotated[int, Field(ge=0, le=MAX_INT)]] | None = Field(
+        default=None, max_length=MAX_RUN_LENGTH
+    )
+    count: int = Field(default=6, ge=1, le=MAX_RUN_LENGTH)
+    seed: int = Field(default=0, ge=0, le=MAX_INT)
 
 
-class StopRun(_Wire):
+class StopRun(_Input):
     """Demo: stop the current reach or scripted run."""
 
     type: Literal["stop_run"]
@@ -224,13 +260,18 @@ class Settings(_Wire):
     model: ModelName
 
 
-class SettingsUpdate(_Wire):
+class SettingsUpdate(_Input):
     """A partial change: omitted fields keep their value. Invalid values are rejected
-    as a whole (HTTP 422) and nothing changes."""
+    as a whole (HTTP 422, saying the allowed range) and nothing changes: out-of-range
+    numbers are refused, never clamped."""
 
-    threshold: float | None = Field(default=None, ge=0.0, le=1.0)
+    threshold: Annotated[float, AfterValidator(_between(0.0, 1.0, "θ"))] | None = Field(
+        default=None, json_schema_extra={"minimum": 0.0, "maximum": 1.0}
+    )
     mode: Mode | None = None
-    suspend_s: float | None = Field(default=None, ge=0.0, le=60.0)
+    suspend_s: (
+        Annotated[float, AfterValidator(_between(0.0, 60.0, "override hold", " s"))] | None
+    ) = Field(default=None, json_schema_extra={"minimum": 0.0, "maximum": 60.0})
     model: ModelName | None = None
 
 

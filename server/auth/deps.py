@@ -153,8 +153,8 @@ class SessionCheck:
     """Re-checks a WebSocket's session (logout, expiry, disabled account, changed role)
     at most every ``auth.session_recheck_s``; cheap enough to call per message."""
 
-    def __init__(self, ws: WebSocket, user: Principal) -> None:
-        self.ws = ws
+    def __init__(self, ws: HTTPConnection, user: Principal) -> None:
+        self.ws = ws  # a WebSocket, or the request of a long HTTP stream (MJPEG)
         self.user = user
         self.auth = get_auth(ws)
         self._token: str = ws.state.session_token
@@ -169,6 +169,8 @@ class SessionCheck:
         return p is not None and p.username == self.user.username and p.role == self.user.role
 
     async def close(self) -> None:
+        if not isinstance(self.ws, WebSocket):
+            return  # an HTTP stream ends by returning from its body
         with contextlib.suppress(Exception):
             await self.ws.close(code=WS_UNAUTHORIZED, reason="session ended: log in again")
 

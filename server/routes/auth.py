@@ -22,12 +22,13 @@ from server.auth.deps import (
 )
 from server.auth.lease import CONTROL_ROLES, LeaseError, LeaseState
 from server.auth.service import LoginRefused, Principal
+from server.protocol import MAX_INT
 
 router = APIRouter(prefix="/api", tags=["auth"])
 
 
 class LoginRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     username: str = Field(min_length=1, max_length=64)
     password: str = Field(min_length=1, max_length=1024)
 
@@ -52,7 +53,7 @@ class Lease(BaseModel):
 
 
 class HandoverRequest(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     to: str | None = Field(None, description="recipient; default: the pending requester")
 
 
@@ -170,7 +171,9 @@ def audit(
     user: Admin,
     auth: AuthDep,
     limit: int = Query(100, ge=1, le=1000),
-    before_id: int | None = Query(None, ge=1, description="page: entries older than this id"),
+    before_id: int | None = Query(
+        None, ge=1, le=MAX_INT, description="page: entries older than this id"
+    ),
     action: str | None = Query(None, max_length=64),
 ) -> list[AuditItem]:
     """The audit log, newest first (admins only)."""

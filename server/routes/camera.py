@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import AsyncIterator
 
-from fastapi import APIRouter, HTTPException, WebSocket
+from fastapi import APIRouter, HTTPException, Request, WebSocket
 from fastapi.responses import Response, StreamingResponse
 
 from server.auth.deps import CurrentUser, SessionCheck, WsUser
 from server.routes.deps import ConsoleDep
 from server.routes.telemetry import run_until_disconnect
 
+log = logging.getLogger(__name__)
 router = APIRouter(tags=["camera"])
 
 BOUNDARY = "frame"
@@ -31,11 +33,19 @@ async def camera_ws(ws: WebSocket, console: ConsoleDep, user: WsUser) -> None:
 
 
 @router.get("/api/camera.mjpg", response_class=StreamingResponse)
-async def camera_mjpeg(console: ConsoleDep, user: CurrentUser) -> StreamingResponse:
-    """The camera as an MJPEG stream (``<img src="/api/camera.mjpg">``)."""
+async def camera_mjpeg(
+    request: Request, console: ConsoleDep, user: CurrentUser
+) -> StreamingResponse:
+    """The camera as an MJPEG stream (``<img src="/api/camera.mjpg">``). The session is
+    re-checked as on the WebSockets: the stream ends on logout, expiry or a disabled
+    account."""
+    session = SessionCheck(request, user)
 
     async def parts() -> AsyncIterator[bytes]:
         async for jpeg in console.hub.camera_frames(name="mjpeg camera"):
+            if not session.valid():
+                log.info("MJPEG stream of %s ended: session no longer valid", user.username)
+                return
             yield (
                 (
                     f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\n"

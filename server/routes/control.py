@@ -13,8 +13,16 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
+from server.app import ConsoleBackend
 from server.auth.deps import AuthDep, SessionCheck, WsController
-from server.protocol import ControlAck, ReleaseAll, parse_control
+from server.auth.service import Auth
+from server.protocol import (
+    MAX_CONTROL_MESSAGE,
+    AnyControl,
+    ControlAck,
+    ReleaseAll,
+    parse_control,
+)
 from server.routes.deps import ConsoleDep
 
 log = logging.getLogger(__name__)
@@ -39,29 +47,50 @@ async def control_ws(ws: WebSocket, console: ConsoleDep, user: WsController, aut
     source = f"{user.username}/{next(_connection_ids)}"
     try:
         while True:
-            text = await ws.receive_text()
+            frame = await ws.receive()
+            if frame["type"] == "websocket.disconnect":
+                break
             if not session.valid(force=True):  # every message: one indexed read
                 await session.close()
                 break
-            try:
-                msg = parse_control(text)
-            except ValidationError as e:
-                ack = ControlAck(type="ack", ok=False, for_type=None, error=_first_error(e))
+            text = frame.get("text")
+            if text is None:
+                ack = _refusal("control messages are JSON text frames, not binary")
+            elif len(text) > MAX_CONTROL_MESSAGE:
+                ack = _refusal(
+                    f"control message of {len(text)} characters; at most {MAX_CONTROL_MESSAGE}"
+                )
             else:
-                if auth.lease.holds(user.username):
-                    ack = console.control(msg, source=source)
+                try:
+                    msg = parse_control(text)
+                except ValidationError as e:
+                    ack = _refusal(_first_error(e))
                 else:
-                    holder = auth.lease.state.holder or "nobody"
-                    ack = ControlAck(
-                        type="ack",
-                        ok=False,
-                        for_type=msg.type,
-                        error=f"refused: {holder} holds the control lease; "
-                        "POST /api/lease/request to ask for it",
-                    )
+                    ack = _forward(msg, console, user.username, auth, source)
             await ws.send_text(ack.model_dump_json())
     except WebSocketDisconnect:
         pass
     finally:
         # Fail-safe: a control client that leaves must not leave a key held.
         console.control(ReleaseAll(type="release_all"), source=source)
+
+
+def _refusal(error: str, for_type: str | None = None) -> ControlAck:
+    return ControlAck(type="ack", ok=False, for_type=for_type, error=error)
+
+
+def _forward(
+    msg: AnyControl, console: ConsoleBackend, username: str, auth: Auth, source: str
+) -> ControlAck:
+    """Hand ``msg`` to the console when ``username`` holds the lease; never raises."""
+    if not auth.lease.holds(username):
+        holder = auth.lease.state.holder or "nobody"
+        return _refusal(
+            f"refused: {holder} holds the control lease; POST /api/lease/request to ask for it",
+            msg.type,
+        )
+    try:
+        return console.control(msg, source=source)
+    except Exception as e:  # a fault must not drop the operator's socket
+        log.exception("control message %s failed", msg.type)
+        return _refusal(f"{msg.type} failed: {type(e).__name__}: {e}", msg.type)

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends
+from fastapi import Depends, Path
 from starlette.requests import HTTPConnection
 
 from server.app import ConsoleBackend
+from server.protocol import MAX_INT
 
 
 def get_console(conn: HTTPConnection) -> ConsoleBackend:
@@ -17,3 +18,6 @@ def get_console(conn: HTTPConnection) -> ConsoleBackend:
 
 
 ConsoleDep = Annotated[ConsoleBackend, Depends(get_console)]
+
+#: A database id in a URL path: a positive 64-bit integer (larger ones are 422, not 500).
+DbId = Annotated[int, Path(ge=1, le=MAX_INT, description="database id")]

@@ -26,6 +26,7 @@ from starlette.requests import HTTPConnection, Request
 
 from core.errors import UserError
 from server.auth.deps import SAFE_METHODS, current_user
+from server.routes.deps import DbId
 from server.study import schemas
 from server.study.export import plot_data, results_csv
 from server.study.service import Conflict, NotFound, StudyService
@@ -117,7 +118,7 @@ def create_participant(
 
 
 @router.get("/participants/{pid}", response_model=schemas.ParticipantDetail)
-def get_participant(pid: int, study: StudyDep) -> schemas.ParticipantDetail:
+def get_participant(pid: DbId, study: StudyDep) -> schemas.ParticipantDetail:
     try:
         return study.participant(pid)
     except UserError as e:
@@ -149,7 +150,7 @@ def current_session(study: StudyDep) -> schemas.SessionDetail | None:
 
 
 @router.get("/sessions/{sid}", response_model=schemas.SessionDetail)
-def get_session(sid: int, study: StudyDep) -> schemas.SessionDetail:
+def get_session(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
     try:
         return study.session(sid)
     except UserError as e:
@@ -157,7 +158,7 @@ def get_session(sid: int, study: StudyDep) -> schemas.SessionDetail:
 
 
 @router.post("/sessions/{sid}/mark", response_model=schemas.SessionDetail)
-def mark(sid: int, study: StudyDep) -> schemas.SessionDetail:
+def mark(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
     try:
         return study.mark(sid)
     except UserError as e:
@@ -165,7 +166,7 @@ def mark(sid: int, study: StudyDep) -> schemas.SessionDetail:
 
 
 @router.post("/sessions/{sid}/stop", response_model=schemas.SessionDetail)
-def stop(sid: int, study: StudyDep) -> schemas.SessionDetail:
+def stop(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
     try:
         return study.stop(sid)
     except UserError as e:
@@ -174,7 +175,7 @@ def stop(sid: int, study: StudyDep) -> schemas.SessionDetail:
 
 @router.post("/sessions/{sid}/counting-error", response_model=schemas.SessionDetail)
 def counting_error(
-    sid: int, study: StudyDep, body: schemas.CountingErrorIn | None = None
+    sid: DbId, study: StudyDep, body: schemas.CountingErrorIn | None = None
 ) -> schemas.SessionDetail:
     try:
         return study.counting_error(sid, "" if body is None else body.note)
@@ -183,7 +184,7 @@ def counting_error(
 
 
 @router.post("/sessions/{sid}/resume", response_model=schemas.SessionDetail)
-async def resume(sid: int, study: StudyDep, request: Request) -> schemas.SessionDetail:
+async def resume(sid: DbId, study: StudyDep, request: Request) -> schemas.SessionDetail:
     try:
         s = await run_in_threadpool(study.session, sid, events=False)
         if s.status != "interrupted":
@@ -195,7 +196,7 @@ async def resume(sid: int, study: StudyDep, request: Request) -> schemas.Session
 
 
 @router.post("/sessions/{sid}/redo", response_model=schemas.SessionDetail, status_code=201)
-def redo(sid: int, study: StudyDep) -> schemas.SessionDetail:
+def redo(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
     """Discard the session; answers the new scheduled attempt of its slot."""
     try:
         return study.redo(sid)

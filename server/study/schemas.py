@@ -13,7 +13,7 @@ SessionStatus = Literal["scheduled", "running", "completed", "interrupted", "red
 
 
 class ParticipantCreate(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     code: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
     seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
     notes: str = Field(default="", max_length=1000)
@@ -33,7 +33,7 @@ class Instruction(BaseModel):
 
 class SessionSummary(BaseModel):
     id: int
-    participant_id: int
+    participant_id: int = Field(ge=1, le=2**63 - 1)
     ordinal: int
     attempt: int
     mode: Mode
@@ -66,12 +66,12 @@ class ParticipantDetail(Participant):
 
 
 class SessionStart(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    participant_id: int
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+    participant_id: int = Field(ge=1, le=2**63 - 1)
 
 
 class CountingErrorIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     note: str = Field(default="", max_length=500)
 
 
@@ -98,7 +98,7 @@ class SessionDetail(SessionSummary):
 
 
 class ResultRow(BaseModel):
-    participant_id: int
+    participant_id: int = Field(ge=1, le=2**63 - 1)
     participant_code: str
     mode: Mode
     n: int  # completed sessions
@@ -109,7 +109,7 @@ class ResultRow(BaseModel):
 
 
 class ParticipantResult(BaseModel):
-    participant_id: int
+    participant_id: int = Field(ge=1, le=2**63 - 1)
     participant_code: str
     shared: ResultRow
     manual: ResultRow

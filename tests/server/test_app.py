@@ -104,3 +104,27 @@ def test_mjpeg_stream_sends_jpeg_parts(serve) -> None:  # type: ignore[no-untype
                 break
     part = buf.split(b"--frame")[1]
     assert b"Content-Type: image/jpeg" in part and b"\r\n\r\n\xff\xd8" in part
+
+
+def _mjpeg_parts_until_end(s, limit: int = 400) -> int:  # type: ignore[no-untyped-def]
+    """Reads the MJPEG stream; logs the session out after the first part; returns how
+    many parts arrived in all (the stream must end by itself)."""
+    parts = 0
+    with s.http.stream("GET", f"{s.url}/api/camera.mjpg", timeout=10) as r:
+        assert r.status_code == 200
+        for chunk in r.iter_bytes():
+            n = chunk.count(b"--frame")
+            if n and parts == 0:
+                assert s.http.post(f"{s.url}/api/logout").status_code == 204
+            parts += n
+            if parts > limit:
+                break
+    return parts
+
+
+def test_mjpeg_stream_ends_after_logout(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve(camera_hz=30.0)
+    s.auth.session_recheck_s = 0.05
+    parts = _mjpeg_parts_until_end(s)
+    # At 30 fps and a 50 ms re-check, a couple of frames at most after the logout.
+    assert parts <= 10, f"{parts} MJPEG parts; the stream ignored the logout"

@@ -315,11 +315,19 @@ def test_theta_control_changes_autonomy(page: Any, base_url: str, served: Served
     expect(state).to_have_attribute("data-state", "active", timeout=TIMEOUT_MS)
     assert served.console.get_settings().threshold == pytest.approx(0.7)
 
-    # An out-of-range value is clamped to [0, 1] before it is sent.
-    theta.fill("7")
-    theta.press("Enter")
-    expect(theta).to_have_value("1.000")
-    expect(state).to_have_attribute("data-state", "holding", timeout=TIMEOUT_MS)
+    # An out-of-range value is refused with the allowed range, never clamped.
+    status = tid(page, "settings-status")
+    for typed in ("1.5", "-0.3"):
+        theta.fill(typed)
+        theta.press("Enter")
+        expect(status).to_have_text(
+            f"θ must be between 0 and 1, got {typed}; not saved", timeout=TIMEOUT_MS
+        )
+        expect(status).to_have_class("error")
+        assert served.console.get_settings().threshold == pytest.approx(0.7)
+    expect(state).to_have_attribute("data-state", "active", timeout=TIMEOUT_MS)
+    # The control shows the value in force again once the operator leaves it.
+    expect(theta).to_have_value("0.700", timeout=TIMEOUT_MS)
 
 
 def test_number_keys_pick_targets(page: Any, base_url: str, served: Served) -> None:

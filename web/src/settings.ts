@@ -10,6 +10,7 @@ import type { Mode, ModelName, Settings, SettingsUpdate } from "./wire";
 
 const THETA_STEP = 0.002;
 
+/** θ on the slider's grid; only for values already checked to lie in [0, 1]. */
 export function roundTheta(v: number): number {
   const clamped = Math.max(0, Math.min(1, v));
   return Math.round(clamped / THETA_STEP) * THETA_STEP;
@@ -37,7 +38,12 @@ export class SettingsPanel {
     this.number.addEventListener("change", () => {
       const raw = Number(this.number.value);
       if (!Number.isFinite(raw) || this.number.value.trim() === "") {
-        this.setStatus("θ must be a number between 0 and 1", true);
+        this.setStatus("θ must be a number between 0 and 1; not saved", true);
+        return;
+      }
+      if (raw < 0 || raw > 1) {
+        // Refused, never clamped: 1.5 is not "autonomy off" and −0.3 is not "act always".
+        this.setStatus(`θ must be between 0 and 1, got ${this.number.value.trim()}; not saved`, true);
         return;
       }
       const v = roundTheta(raw);

@@ -118,7 +118,8 @@ export interface Settings {
 
 /**
  * A partial change: omitted fields keep their value. Invalid values are rejected
- * as a whole (HTTP 422) and nothing changes.
+ * as a whole (HTTP 422, saying the allowed range) and nothing changes: out-of-range
+ * numbers are refused, never clamped.
  */
 export interface SettingsUpdate {
   /** ≥ 0.0, ≤ 1.0; default null */
@@ -175,7 +176,7 @@ export interface ReleaseAll {
 /** Demo: the simulated user reaches for object ``target``. */
 export interface SelectTarget {
   type: "select_target";
-  /** ≥ 0 */
+  /** ≥ 0, ≤ 9223372036854775807 */
   target: number;
 }
 
@@ -189,7 +190,7 @@ export interface ScriptedRun {
   targets?: number[] | null;
   /** ≥ 1, ≤ 100; default 6 */
   count?: number;
-  /** default 0 */
+  /** ≥ 0, ≤ 9223372036854775807; default 0 */
   seed?: number;
 }
 
