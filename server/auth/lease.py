@@ -47,9 +47,17 @@ class ControlLease:
     """Thread-safe; the web server and tests call it from any thread."""
 
     def __init__(
-        self, *, on_change: OnChange | None = None, clock: Callable[[], float] = time.time
+        self,
+        *,
+        on_change: OnChange | None = None,
+        clock: Callable[[], float] = time.time,
+        holder_valid: Callable[[str], bool] | None = None,
     ) -> None:
         self._lock = threading.Lock()
+        #: Whether a user may still hold the lease (enabled, a control role); checked
+        #: before the lease is read or changed, so an account disabled elsewhere (another
+        #: process) loses the lease instead of blocking everyone.
+        self._holder_valid = holder_valid
         self._holder: str | None = None
         self._since: float | None = None
         self._pending: str | None = None
@@ -62,8 +70,18 @@ class ControlLease:
     def _state(self) -> LeaseState:
         return LeaseState(self._holder, self._since, self._pending)
 
+    def _drop_invalid(self) -> None:
+        if self._holder_valid is None:
+            return
+        with self._lock:
+            names = [n for n in (self._holder, self._pending) if n is not None]
+        for name in names:
+            if not self._holder_valid(name):
+                self.drop_user(name)
+
     @property
     def state(self) -> LeaseState:
+        self._drop_invalid()
         with self._lock:
             return self._state()
 
@@ -83,6 +101,7 @@ class ControlLease:
     def request(self, username: str, role: str) -> LeaseState:
         """Take a free lease, or queue as the pending requester."""
         self._check_role(username, role)
+        self._drop_invalid()
         with self._lock:
             if self._holder == username:
                 return self._state()
@@ -100,6 +119,7 @@ class ControlLease:
         """Take the lease only when nobody holds it; True when ``username`` holds it."""
         if role not in CONTROL_ROLES:
             return False
+        self._drop_invalid()
         with self._lock:
             if self._holder is not None:
                 return self._holder == username
@@ -112,6 +132,7 @@ class ControlLease:
 
     def release(self, username: str, role: str) -> LeaseState:
         """The holder (or an admin) releases; a pending requester gets it."""
+        self._drop_invalid()
         with self._lock:
             if self._holder is None:
                 if self._pending == username:  # withdraw a request
@@ -139,6 +160,7 @@ class ControlLease:
     def handover(self, username: str, role: str, to: str | None, to_role: str | None) -> LeaseState:
         """Hand the lease from its holder to ``to`` (default: the pending requester).
         ``to_role`` is the recipient's role (None: no such enabled user)."""
+        self._drop_invalid()
         with self._lock:
             if self._holder != username and role != "admin":
                 who = self._holder or "nobody"

@@ -11,13 +11,13 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 
 from core.errors import UserError
 from server.auth.audit import AuditLog
-from server.auth.lease import ControlLease, LeaseState
-from server.auth.models import AuthSecret
+from server.auth.lease import CONTROL_ROLES, ControlLease, LeaseState
+from server.auth.models import AuthSecret, RevokedSession
 from server.auth.tokens import SESSION_TTL_S, OneTimeTokens, SessionClaims, TokenSigner
 from server.auth.users import UserStore, check_role, check_username
 from server.db import Database, open_database
@@ -111,8 +111,12 @@ class Auth:
         self.audit = AuditLog(db)
         self.signer = TokenSigner(load_or_create_secret(db), ttl_s=session_ttl_s, clock=clock)
         self.one_time = OneTimeTokens(clock=clock)
-        self.lease = ControlLease(on_change=self._lease_changed, clock=clock)
+        self.lease = ControlLease(
+            on_change=self._lease_changed, clock=clock, holder_valid=self._may_hold
+        )
         self._throttle = _Throttle(clock)
+        self._clock = clock
+        self._load_revocations()
         #: How often open WebSockets re-check their session (logout, disabled account).
         self.session_recheck_s = 5.0
 
@@ -165,8 +169,35 @@ class Auth:
         return Principal(claims.username, role, claims.session_id, claims.expires_at)
 
     def logout(self, p: Principal, *, client: str | None = None) -> None:
-        self.signer.revoke(SessionClaims(p.username, p.session_id, p.expires_at))
+        """Revoke the session, in memory and in the database (it stays revoked after a
+        restart, until the token would have expired anyway)."""
+        claims = SessionClaims(p.username, p.session_id, p.expires_at)
+        self.signer.revoke(claims)
+        now = self._clock()
+        with self.db.session() as s:
+            s.execute(delete(RevokedSession).where(RevokedSession.expires_at <= now))
+            if s.get(RevokedSession, p.session_id) is None:
+                s.add(
+                    RevokedSession(
+                        session_id=p.session_id, username=p.username, expires_at=p.expires_at
+                    )
+                )
         self.audit.write("logout", p.username, client=client)
+
+    def _load_revocations(self) -> None:
+        now = self._clock()
+        q = select(RevokedSession).where(RevokedSession.expires_at > now)
+        with self.db.session() as s:
+            rows = s.scalars(q).all()
+            for r in rows:
+                self.signer.revoke(SessionClaims(r.username, r.session_id, r.expires_at))
+        if rows:
+            log.info("%d logged-out sessions stay revoked", len(rows))
+
+    def _may_hold(self, username: str) -> bool:
+        """Whether ``username`` is still an enabled account allowed to control: read
+        from the database, so a ``grasp users disable`` in another process counts."""
+        return self.users.active_role(username) in CONTROL_ROLES
 
     # -- one-time login (the demo) -----------------------------------------------------
     def issue_one_time(self, username: str) -> str:
