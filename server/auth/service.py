@@ -4,11 +4,12 @@ login tokens, the control lease and the audit log."""
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import secrets
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 from sqlalchemy import delete, select
@@ -25,10 +26,23 @@ from server.db import Database, open_database
 log = logging.getLogger(__name__)
 
 SIGNING_SECRET = "session-signing-key"
-#: Failed logins per username within ``THROTTLE_WINDOW_S`` before further tries wait.
+#: Failed logins of one (client address, username) pair within ``THROTTLE_WINDOW_S``
+#: before that pair waits ``THROTTLE_LOCK_S``: someone elsewhere guessing a password
+#: cannot lock the account's owner out.
 THROTTLE_FAILURES = 5
 THROTTLE_WINDOW_S = 300.0
 THROTTLE_LOCK_S = 30.0
+#: Failed logins from one client address (any usernames) before it waits
+#: ``ADDRESS_LOCK_S``: bounds username spraying.
+ADDRESS_FAILURES = 20
+ADDRESS_LOCK_S = 60.0
+#: Password checks (Argon2) run one at a time; at most this many logins wait for their
+#: turn, more are refused at once (429) without hashing.
+HASH_QUEUE = 4
+#: How long a login waits for its turn to hash before it is refused (429).
+HASH_WAIT_S = 5.0
+#: Throttle entries kept in memory (oldest forgotten first).
+THROTTLE_KEYS = 10_000
 
 
 def load_or_create_secret(db: Database, name: str = SIGNING_SECRET) -> bytes:
@@ -69,31 +83,85 @@ class LoginRefused(Exception):
 
 
 class _Throttle:
-    def __init__(self, clock: Callable[[], float]) -> None:
-        self._clock = clock
-        self._lock = threading.Lock()
-        self._fails: dict[str, collections.deque[float]] = {}
-        self._locked_until: dict[str, float] = {}
+    """Failure counters for keys (an address, an address + username pair)."""
 
-    def wait_s(self, key: str) -> float:
+    def __init__(
+        self, clock: Callable[[], float], *, failures: int, window_s: float, lock_s: float
+    ) -> None:
+        self._clock = clock
+        self.failures, self.window_s, self.lock_s = failures, window_s, lock_s
+        self._lock = threading.Lock()
+        self._fails: collections.OrderedDict[str, collections.deque[float]] = (
+            collections.OrderedDict()
+        )
+        self._locked_until: dict[str, float] = {}
+        self._reported: set[str] = set()
+
+    def wait_s(self, key: str) -> tuple[float, bool]:
+        """Seconds ``key`` must still wait, and whether this is the first refusal of the
+        current lock (only that one is audited: a flood must not flood the audit log)."""
         with self._lock:
-            return max(0.0, self._locked_until.get(key, 0.0) - self._clock())
+            wait = max(0.0, self._locked_until.get(key, 0.0) - self._clock())
+            if wait <= 0:
+                self._locked_until.pop(key, None)
+                self._reported.discard(key)
+                return 0.0, False
+            first = key not in self._reported
+            self._reported.add(key)
+            return wait, first
 
     def failed(self, key: str) -> None:
         now = self._clock()
         with self._lock:
-            q = self._fails.setdefault(key, collections.deque())
+            q = self._fails.pop(key, None) or collections.deque()
+            self._fails[key] = q  # most recent last
             q.append(now)
-            while q and q[0] < now - THROTTLE_WINDOW_S:
+            while q and q[0] < now - self.window_s:
                 q.popleft()
-            if len(q) >= THROTTLE_FAILURES:
-                self._locked_until[key] = now + THROTTLE_LOCK_S
+            if len(q) >= self.failures:
+                self._locked_until[key] = now + self.lock_s
                 q.clear()
+            while len(self._fails) > THROTTLE_KEYS:
+                old, _ = self._fails.popitem(last=False)
+                if self._locked_until.get(old, 0.0) <= now:
+                    self._locked_until.pop(old, None)
+                    self._reported.discard(old)
 
     def succeeded(self, key: str) -> None:
         with self._lock:
             self._fails.pop(key, None)
             self._locked_until.pop(key, None)
+            self._reported.discard(key)
+
+
+class _HashGate:
+    """Lets one password check run at a time, with a bounded queue of waiters."""
+
+    def __init__(self, queue: int, wait_s: float) -> None:
+        self._run = threading.Lock()
+        self._count = threading.Lock()
+        self._waiting = 0
+        self.queue, self.wait_s = queue, wait_s
+
+    @contextlib.contextmanager
+    def turn(self) -> Iterator[bool]:
+        """Yields True when it is this caller's turn, False when refused (queue full or
+        waited too long)."""
+        with self._count:
+            if self._waiting >= self.queue:
+                yield False
+                return
+            self._waiting += 1
+        got = self._run.acquire(timeout=self.wait_s)
+        with self._count:
+            self._waiting -= 1
+        if not got:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            self._run.release()
 
 
 class Auth:
@@ -114,7 +182,13 @@ class Auth:
         self.lease = ControlLease(
             on_change=self._lease_changed, clock=clock, holder_valid=self._may_hold
         )
-        self._throttle = _Throttle(clock)
+        self._pair_throttle = _Throttle(
+            clock, failures=THROTTLE_FAILURES, window_s=THROTTLE_WINDOW_S, lock_s=THROTTLE_LOCK_S
+        )
+        self._address_throttle = _Throttle(
+            clock, failures=ADDRESS_FAILURES, window_s=THROTTLE_WINDOW_S, lock_s=ADDRESS_LOCK_S
+        )
+        self._hash_gate = _HashGate(HASH_QUEUE, HASH_WAIT_S)
         self._clock = clock
         self._load_revocations()
         #: How often open WebSockets re-check their session (logout, disabled account).
@@ -138,21 +212,32 @@ class Auth:
     ) -> tuple[str, Principal]:
         """A session token for valid credentials; ``LoginRefused`` otherwise. Both
         outcomes are audited."""
-        key = username.lower()[:64]
-        wait = self._throttle.wait_s(key)
-        if wait > 0:
-            self.audit.write("login.throttled", username[:64] or None, client=client)
-            raise LoginRefused(
-                f"too many failed logins; try again in {wait:.0f} s",
-                throttled=True,
-                retry_after_s=wait,
-            )
-        user = self.users.authenticate(username, password)
+        address = client or "-"
+        pair = f"{address} {username.lower()[:64]}"
+        for throttle, key in ((self._address_throttle, address), (self._pair_throttle, pair)):
+            wait, first = throttle.wait_s(key)
+            if wait > 0:
+                if first:
+                    self.audit.write("login.throttled", username[:64] or None, client=client)
+                raise LoginRefused(
+                    f"too many failed logins; try again in {max(1.0, wait):.0f} s",
+                    throttled=True,
+                    retry_after_s=wait,
+                )
+        with self._hash_gate.turn() as mine:
+            if not mine:
+                raise LoginRefused(
+                    "too many logins at once; try again in a moment",
+                    throttled=True,
+                    retry_after_s=1.0,
+                )
+            user = self.users.authenticate(username, password)
         if user is None:
-            self._throttle.failed(key)
+            self._pair_throttle.failed(pair)
+            self._address_throttle.failed(address)
             self.audit.write("login.failure", username[:64] or None, client=client)
             raise LoginRefused("wrong username or password")
-        self._throttle.succeeded(key)
+        self._pair_throttle.succeeded(pair)
         token, p = self._session(user.username, user.role)
         self.audit.write("login.success", user.username, client=client, method="password")
         return token, p
