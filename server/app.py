@@ -20,9 +20,11 @@ from typing import Protocol
 import uvicorn
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
+from server.auth.deps import CurrentUser
 from server.auth.lease import LeaseState
 from server.auth.service import Auth
 from server.auth.web import install_one_time_login
@@ -99,6 +101,19 @@ async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse(status_code=422, content={"detail": detail})
 
 
+def _install_api_docs(app: FastAPI) -> None:
+    """``/openapi.json`` and ``/docs`` for logged-in users only: the API's shape is not
+    for anyone who can reach the port."""
+
+    @app.get("/openapi.json", include_in_schema=False)
+    def openapi(user: CurrentUser) -> JSONResponse:
+        return JSONResponse(app.openapi())
+
+    @app.get("/docs", include_in_schema=False)
+    def docs(user: CurrentUser) -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} API")
+
+
 def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = None) -> FastAPI:
     """The console's FastAPI app. Serves ``web_dist`` at ``/`` when it holds a build.
 
@@ -122,6 +137,8 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
         "control. Telemetry on /ws/telemetry, operator input on /ws/control, camera JPEGs "
         "on /ws/camera; see docs/protocol.md.",
         lifespan=lifespan,
+        docs_url=None,  # served below, behind the login
+        openapi_url=None,
     )
     app.state.console = backend
     app.state.auth = auth
@@ -136,6 +153,7 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
     routers = (health, settings, telemetry, control, camera, auth_routes, study)
     for r in routers:
         app.include_router(r.router)
+    _install_api_docs(app)
     if web_dist is not None and (Path(web_dist) / "index.html").is_file():
         app.mount("/", StaticFiles(directory=Path(web_dist), html=True), name="web")
     else:

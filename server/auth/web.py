@@ -9,7 +9,7 @@ from urllib.parse import parse_qsl, urlencode
 
 from fastapi import FastAPI
 from starlette.responses import HTMLResponse, RedirectResponse, Response
-from starlette.types import ASGIApp, Receive, Scope, Send
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.auth.deps import COOKIE
 from server.auth.service import Auth
@@ -20,6 +20,43 @@ _INVALID = """<!doctype html><html><head><meta charset="utf-8"><title>Grasp Cons
 </head><body><h1>This login link is not valid</h1><p>It was used already, has expired or
 was mistyped. Restart <code>grasp demo</code> for a new link, or
 <a href="/login.html">log in</a> with a username and password.</p></body></html>"""
+
+
+def local_path(path: str) -> str:
+    """``path`` as a path on this server: ``//evil.example/x`` (protocol-relative, another
+    host to a browser) becomes ``/evil.example/x``."""
+    return "/" + path.lstrip("/\\")
+
+
+#: Headers on every HTTP response: no framing by other sites (the console frames only
+#: its own pages), no MIME sniffing, no plug-ins, no full URLs leaked to other sites.
+SECURITY_HEADERS: tuple[tuple[bytes, bytes], ...] = (
+    (b"x-frame-options", b"SAMEORIGIN"),
+    (b"content-security-policy", b"frame-ancestors 'self'; object-src 'none'; base-uri 'self'"),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"same-origin"),
+)
+
+
+class SecurityHeaders:
+    """Pure ASGI middleware adding :data:`SECURITY_HEADERS` to HTTP responses."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                have = {k.lower() for k, _ in message.get("headers", [])}
+                extra = [(k, v) for k, v in SECURITY_HEADERS if k not in have]
+                message = {**message, "headers": [*message.get("headers", []), *extra]}
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
 
 
 class OneTimeLogin:
@@ -50,7 +87,7 @@ class OneTimeLogin:
         else:
             token, p = got
             rest = urlencode([(k, v) for k, v in query if k != TOKEN_PARAM])
-            target = str(scope.get("path") or "/") + (f"?{rest}" if rest else "")
+            target = local_path(str(scope.get("path") or "/")) + (f"?{rest}" if rest else "")
             response = RedirectResponse(target, status_code=303)
             response.set_cookie(
                 COOKIE,
@@ -68,3 +105,4 @@ class OneTimeLogin:
 
 def install_one_time_login(app: FastAPI, auth: Auth) -> None:
     app.add_middleware(OneTimeLogin, auth=auth)
+    app.add_middleware(SecurityHeaders)  # outermost: also on the one-time redirect

@@ -308,3 +308,27 @@ def test_logout_closes_open_sockets_of_that_session(serve) -> None:  # type: ign
             assert json.loads(await kept.recv())["type"] in ("hello", "telemetry")
 
     asyncio.run(main())
+
+
+def test_one_time_link_redirects_only_to_a_local_path(serve, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    (tmp_path / "index.html").write_text("<html>grasp-web-client</html>")
+    s = serve(web_dist=tmp_path)
+    token = s.auth.issue_one_time(s.auth.ensure_demo_user())
+    with httpx.Client(base_url=s.url) as c:
+        url = httpx.URL(s.url).copy_with(raw_path=f"//evil.example/x?token={token}&a=1".encode())
+        r = c.get(url)
+        assert r.status_code == 303
+        assert r.headers["location"] == "/evil.example/x?a=1"  # a path here, not a host
+
+
+def test_pages_refuse_foreign_framing_and_api_docs_need_a_login(serve, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    (tmp_path / "index.html").write_text("<html>grasp-web-client</html>")
+    s = serve(web_dist=tmp_path)
+    for path in ("/", "/api/health", "/api/login"):
+        r = httpx.get(f"{s.url}{path}")
+        assert r.headers["x-frame-options"] == "SAMEORIGIN", path
+        assert "frame-ancestors 'self'" in r.headers["content-security-policy"], path
+        assert r.headers["x-content-type-options"] == "nosniff", path
+    for path in ("/docs", "/openapi.json"):
+        assert httpx.get(f"{s.url}{path}").status_code == 401, path
+        assert s.http.get(f"{s.url}{path}").status_code == 200, path
