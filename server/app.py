@@ -120,7 +120,7 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
     Every API route and WebSocket needs a logged-in user of ``auth`` (docs/security.md);
     the static pages and the login endpoint do not."""
     from server.routes import auth as auth_routes
-    from server.routes import camera, control, health, settings, study, telemetry
+    from server.routes import camera, control, health, settings, study, telemetry, viser_proxy
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -129,6 +129,9 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
             yield
         finally:
             backend.hub.detach()
+            viser_http = getattr(app.state, "viser_http", None)
+            if viser_http is not None:
+                await viser_http.aclose()
 
     app = FastAPI(
         title="Grasp Console",
@@ -150,7 +153,7 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
     auth.lease.add_listener(release_keys_on_lease_change)
     app.add_exception_handler(RequestValidationError, _validation_error)
     install_one_time_login(app, auth)
-    routers = (health, settings, telemetry, control, camera, auth_routes, study)
+    routers = (health, settings, telemetry, control, camera, auth_routes, study, viser_proxy)
     for r in routers:
         app.include_router(r.router)
     _install_api_docs(app)

@@ -32,7 +32,7 @@ def _add_console_flags(p: argparse.ArgumentParser, *, devices: bool) -> None:
         type=int,
         dest="viser_port",
         default=argparse.SUPPRESS,
-        help="3-D view port (8080)",
+        help="private loopback port of the 3-D view (8080); clients load it at /viser/",
     )
     p.add_argument("--no-viser", action="store_true", help="do not run the 3-D view")
     if devices:
@@ -180,7 +180,8 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
             ttl = int(auth.one_time.ttl_s)
             print(f"log in:   {url}/?token={token}", flush=True)
             print(f"          (one-time link for the local demo user, valid {ttl} s)", flush=True)
-        print(f"3-D view: {console.viser_url or 'off'}", flush=True)
+        view = console.viser_url
+        print(f"3-D view: {url + view if view else 'off'}", flush=True)
         if banner:
             print(
                 "pick a target with the number keys or start a scripted run; "

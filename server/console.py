@@ -55,6 +55,9 @@ log = logging.getLogger(__name__)
 
 RecognizerLoader = Callable[[ModelName], Recognizer]
 
+#: Where clients load the 3-D view: proxied by the web server (the same origin).
+VISER_PATH = "/viser/"
+
 
 def default_targets() -> list[TargetInfo]:
     """The defined objects of the simulated scene, class index = position."""
@@ -305,8 +308,9 @@ class Console:
         # each tick / on the server thread for each control message; must not block.
         self.tick_listeners: list[Callable[[Snapshot], None]] = []
         self.control_listeners: list[Callable[[AnyControl], None]] = []
-        self.viser_url: str | None = None
-        self.viser_port: int | None = None
+        self.viser_url: str | None = None  # what clients load: VISER_PATH when running
+        self.viser_port: int | None = None  # no separate port is exposed to clients
+        self.viser_upstream: str | None = None  # viser's own address, loopback only
         self._views: list[Any] = []
 
     # -- loop thread -------------------------------------------------------------------
@@ -337,8 +341,12 @@ class Console:
     def start(self, timeout: float = 60.0) -> None:
         for v in self._views:
             v.start()
-            self.viser_url = getattr(v, "url", None) or self.viser_url
-            self.viser_port = getattr(v, "bound_port", None) or self.viser_port
+            upstream = getattr(v, "url", None)
+            if upstream is not None:
+                # Clients see the view only through the console's origin, behind its
+                # login (server/routes/viser_proxy.py); viser listens on loopback.
+                self.viser_upstream = upstream.rstrip("/")
+                self.viser_url = VISER_PATH
         self.loop.start()
         if not self.loop.wait_started(timeout):
             raise RuntimeError(f"control loop did not run its first cycle within {timeout} s")
@@ -556,7 +564,7 @@ def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Conso
         console.add_view(
             ViserView(
                 console.hub,
-                host=config.host,
+                host="127.0.0.1",  # never exposed: clients go through /viser/
                 port=config.viser_port,
                 rate_hz=config.viser_hz,
                 permutation=tuple(config.sim.permutation),

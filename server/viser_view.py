@@ -1,7 +1,9 @@
 """The console's Viser 3-D view: table, objects, arm, camera frustum, predicted target.
 
 Built from the scene description in ``sim.scene`` (the same parts MuJoCo renders),
-served by Viser on its own port (the web page embeds it in an iframe). It is updated
+served by Viser on a loopback port that only the console's web server talks to: clients
+load it at ``/viser/`` behind the login (``server/routes/viser_proxy.py``), and its
+share links are disabled (:func:`disable_share_links`). It is updated
 from the telemetry hub at a capped rate on its own thread, never from the control loop:
 
 * the forearm follows the simulated reach (``pose()``, e.g.
@@ -17,6 +19,7 @@ start when viser would try to build (and download) its client instead.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
@@ -86,6 +89,20 @@ def check_viser_client() -> Path:
             "Node and download packages); reinstall the pinned viser wheel, or pass --no-viser"
         )
     return index
+
+
+def disable_share_links(server: Any) -> None:
+    """Viser answers any client's share-link request by opening a public tunnel to the
+    view; the console never publishes it: the request does nothing and the client's
+    share button is hidden."""
+
+    def refuse(verbose: bool = True) -> None:
+        log.warning("refused a request for a public share link of the 3-D view")
+        return None
+
+    server.request_share_url = refuse
+    with contextlib.suppress(Exception):
+        server.gui.configure_theme(show_share_button=False)
 
 
 class ViserView:
@@ -261,6 +278,7 @@ class ViserView:
                 f"cannot start the 3-D view on {self.host}:{self.port} ({e}); "
                 "pick another --viser-port or pass --no-viser"
             ) from None
+        disable_share_links(self.server)
         self._build_scene()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="viser-view", daemon=True)

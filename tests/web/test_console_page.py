@@ -151,8 +151,12 @@ def test_page_loads_and_traces_update(
     expect(tid(page, "value-theta")).to_have_text("0.500")
     expect(tid(page, "target-btn-3")).to_contain_text("ball")
     expect(tid(page, "camera-view")).not_to_have_attribute("data-frames", "0", timeout=TIMEOUT_MS)
-    expect(tid(page, "viser-frame")).to_have_attribute("src", served.viser.url)
+    # The 3-D view comes through the console's origin (behind the login), not its port.
+    expect(tid(page, "viser-frame")).to_have_attribute("src", f"{base_url}/viser/")
     expect(tid(page, "viser-frame")).to_be_visible()
+    expect(page.frame_locator("[data-testid=viser-frame]").locator("body")).to_have_text(
+        "scene", timeout=TIMEOUT_MS
+    )
 
     before = samples(page)
     entropy_before = tid(page, "value-mi").inner_text()
