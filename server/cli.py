@@ -1,4 +1,4 @@
-"""``grasp serve``, ``grasp demo`` and ``grasp bench console``."""
+"""``grasp serve``, ``grasp demo``, ``grasp bench console`` and ``grasp bench load``."""
 
 from __future__ import annotations
 
@@ -238,6 +238,26 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_load(args: argparse.Namespace) -> int:
+    from server.bench_load import format_report, run_load_bench
+
+    if args.seconds <= 0:
+        raise UserError("--seconds must be positive, e.g. --seconds 15")
+    if args.flooders < 0 or args.observers < 0 or args.trials < 1:
+        raise UserError("--flooders/--observers must be >= 0 and --trials >= 1")
+    report = run_load_bench(
+        seconds=args.seconds,
+        flooders=args.flooders,
+        observers=args.observers,
+        trials=args.trials,
+        rate_hz=args.rate_hz,
+        checkpoints=args.checkpoints,
+        model=args.model,
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fmt = HelpFormatter
     p = sub.add_parser(
@@ -301,6 +321,31 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_console)
+
+    p = bsub.add_parser(
+        "load",
+        help="loop rate and deadman stop time under a login flood and observers",
+        formatter_class=fmt,
+        description=(
+            "Run the console on the simulated arm while another process floods it with\n"
+            "failed logins and reads telemetry on many WebSockets; report the loop rate,\n"
+            "overruns and the deadman stop time (a control client holding an arrow goes\n"
+            "silent: time until the wrist stops).\n\n"
+            "examples:\n"
+            "  grasp bench load\n"
+            "  grasp bench load --flooders 16 --observers 20 --seconds 20 --json\n"
+            "  grasp bench load --flooders 0 --observers 0     # the unloaded baseline\n"
+        ),
+    )
+    p.add_argument("--seconds", type=float, default=15.0, help="measuring time")
+    p.add_argument("--flooders", type=int, default=16, help="failed-login clients")
+    p.add_argument("--observers", type=int, default=20, help="telemetry WebSocket clients")
+    p.add_argument("--trials", type=int, default=5, help="deadman stop measurements")
+    p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
+    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_bench_load)
 
 
 def _bench_parser(
