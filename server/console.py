@@ -304,6 +304,10 @@ class Console:
                 seed=config.seed,
             )
         self._tick_times: collections.deque[float] = collections.deque(maxlen=91)
+        # (tick time, overruns so far, frame) of the last ~3 s: health's recent rates.
+        self._recent: collections.deque[tuple[float, int, tuple[str, int] | None]] = (
+            collections.deque(maxlen=max(2, int(3 * config.rate_hz) + 1))
+        )
         # In-process observers (the study recorder): called on the loop thread after
         # each tick / on the server thread for each control message; must not block.
         self.tick_listeners: list[Callable[[Snapshot], None]] = []
@@ -318,6 +322,8 @@ class Console:
         reach = self.director.poll() if self.director is not None else NO_REACH
         s = self._settings
         self._tick_times.append(tick.t)
+        frame = None if tick.frame is None else (tick.frame.source, tick.frame.index)
+        self._recent.append((tick.t, tick.overruns, frame))
         snap = Snapshot(
             tick=tick,
             class_names=self.class_names,
@@ -451,9 +457,11 @@ class Console:
             and bool(stats["bus"]["connected"])
             and bool(stats["bus"]["healthy"])
         )
+        camera_hz = self.camera_rate_hz()
+        warnings = self.rate_warnings(camera_hz)
         if last is None:
             status = "starting"
-        elif healthy and not faults:
+        elif healthy and not faults and not warnings:
             status = "ok"
         else:
             status = "degraded"
@@ -471,7 +479,42 @@ class Console:
             model=None if self.recognizer is None else self.recognizer.model_name,
             telemetry_clients=self._hub.telemetry_clients,
             camera_clients=self._hub.camera_clients,
+            camera_rate_hz=camera_hz,
+            warnings=warnings,
         )
+
+    def camera_rate_hz(self) -> float | None:
+        """New camera frames per second over the recent ticks (None: too few ticks)."""
+        recent = list(self._recent)
+        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 1.0:
+            return None
+        frames = {f for _, _, f in recent[1:] if f is not None}
+        return len(frames) / (recent[-1][0] - recent[0][0])
+
+    def rate_warnings(self, camera_hz: float | None) -> list[str]:
+        """What runs below its configured value (empty before a second of ticks)."""
+        recent = list(self._recent)
+        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 1.0:
+            return []
+        cfg = self.config
+        out: list[str] = []
+        rate = self.measured_rate_hz()
+        floor = cfg.health_min_rate_fraction * cfg.rate_hz
+        if rate < floor:
+            out.append(
+                f"control loop at {rate:.1f} Hz, below {floor:.1f} Hz "
+                f"({cfg.health_min_rate_fraction:.0%} of {cfg.rate_hz:g} Hz)"
+            )
+        ticks = len(recent) - 1
+        over = (recent[-1][1] - recent[0][1]) / ticks
+        if over > cfg.health_max_overrun_fraction:
+            out.append(
+                f"{over:.0%} of recent ticks overran their period "
+                f"(more than {cfg.health_max_overrun_fraction:.0%})"
+            )
+        if camera_hz is not None and camera_hz < cfg.health_min_camera_hz:
+            out.append(f"camera at {camera_hz:.1f} frames/s, below {cfg.health_min_camera_hz:g}")
+        return out
 
 
 # --------------------------------------------------------------------------- building

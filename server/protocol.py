@@ -291,6 +291,14 @@ class Health(_Wire):
     model: str | None
     telemetry_clients: int
     camera_clients: int
+    camera_rate_hz: float | None = Field(
+        default=None, description="new camera frames per second (recent ticks)"
+    )
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="why status is degraded although the devices are healthy: loop rate, "
+        "overruns or camera rate below their configured values",
+    )
 
 
 class ErrorMessage(_Wire):

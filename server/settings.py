@@ -83,6 +83,15 @@ class ConsoleConfig(BaseSettings):
     camera_hz: float = Field(15.0, gt=0.0, le=60.0, description="JPEG stream rate cap")
     jpeg_quality: int = Field(80, ge=10, le=100)
     viser_hz: float = Field(20.0, gt=0.0, le=60.0, description="3-D view update rate cap")
+    health_min_rate_fraction: float = Field(
+        0.9, ge=0.0, le=1.0, description="health warns below this fraction of rate_hz"
+    )
+    health_max_overrun_fraction: float = Field(
+        0.1, ge=0.0, le=1.0, description="health warns when more recent ticks overran"
+    )
+    health_min_camera_hz: float = Field(
+        10.0, ge=0.0, le=240.0, description="health warns below this many new frames/s"
+    )
     web_dist: Path = Field(DEFAULT_WEB_DIST, description="built web client served at /")
     database_url: str = Field(
         DEFAULT_DATABASE_URL,

@@ -4,7 +4,9 @@ from server.protocol import Health, Settings
 
 
 def test_health_reports_loop_and_devices(serve) -> None:  # type: ignore[no-untyped-def]
-    s = serve()
+    # Rate warnings off: this is about the devices (rates: tests/server/test_health.py),
+    # and a loaded test machine may not keep 60 Hz.
+    s = serve(health_min_rate_fraction=0.0, health_max_overrun_fraction=1.0)
     r = s.http.get(f"{s.url}/api/health")
     assert r.status_code == 200
     h = Health.model_validate(r.json())

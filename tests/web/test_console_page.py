@@ -48,9 +48,10 @@ class Served:
 
 
 @contextlib.contextmanager
-def _served(web_dist: Path, db_dir: Path, port: int = 0) -> Iterator[Served]:
+def _served(web_dist: Path, db_dir: Path, port: int = 0, **config: Any) -> Iterator[Served]:
     """The real console app on stand-in devices, served by uvicorn on 127.0.0.1, with
-    the accounts of ``tests.server.auth.helpers`` in ``db_dir``."""
+    the accounts of ``tests.server.auth.helpers`` in ``db_dir``; ``config`` overrides
+    console settings."""
     arm = DemoArm(reach_s=1.0)
     auth = make_auth(db_dir)
 
@@ -61,7 +62,7 @@ def _served(web_dist: Path, db_dir: Path, port: int = 0) -> Iterator[Served]:
 
     console = Console(
         ConsoleConfig.model_validate(
-            {"viser": False, "rate_hz": 30.0, "threshold": 0.5, "suspend_s": 3.0}
+            {"viser": False, "rate_hz": 30.0, "threshold": 0.5, "suspend_s": 3.0, **config}
         ),
         camera=SyntheticCamera(),
         bus=LaggingBus(),
@@ -76,9 +77,9 @@ def _served(web_dist: Path, db_dir: Path, port: int = 0) -> Iterator[Served]:
     s = Served(console, "", viser, login_token(auth, "op"), auth)
     forward = console.control
 
-    def recording(msg: AnyControl) -> ControlAck:
+    def recording(msg: AnyControl, **kw: Any) -> ControlAck:
         s.control_log.append(msg.type)
-        return forward(msg)
+        return forward(msg, **kw)
 
     console.control = recording  # type: ignore[method-assign]
     server = ServerThread(
@@ -424,3 +425,18 @@ def test_a_session_ended_elsewhere_sends_the_page_to_the_login_page(
     r = httpx.post(f"{base_url}/api/logout", headers=served.headers)
     assert r.status_code == 204
     expect(page).to_have_url(re.compile(r"/login\.html\?next=%2F"), timeout=TIMEOUT_MS)
+
+
+def test_health_line_warns_when_the_camera_is_slower_than_configured(
+    page: Any, web_dist: Path, tmp_path: Path
+) -> None:
+    from playwright.sync_api import expect
+
+    # The stand-in camera gives a new frame every tick (30 /s); ask for more.
+    with _served(web_dist, tmp_path, health_min_camera_hz=100.0) as s:
+        browser_login(page, s.url, s.token)
+        open_console(page, s.url)
+        health = tid(page, "health")
+        expect(health).to_have_attribute("data-status", "degraded", timeout=TIMEOUT_MS)
+        expect(health).to_contain_text("camera at", timeout=TIMEOUT_MS)
+        expect(health).to_contain_text("below 100")

@@ -256,7 +256,11 @@ function main(me: Me | null): void {
       .then((h) => {
         loopHz = h.loop_rate_hz;
         setData(healthEl, "status", h.status);
-        setText(healthEl, `${h.status} · ${h.devices}${h.faults.length > 0 ? ` · ${h.faults.join(", ")}` : ""}`);
+        // Degraded also when the loop, its overruns or the camera fall below their
+        // configured values (h.warnings), not only on device faults.
+        const why = [...h.faults, ...(h.warnings ?? [])];
+        setText(healthEl, `${h.status} · ${h.devices}${why.length > 0 ? ` · ${why.join(", ")}` : ""}`);
+        healthEl.title = why.join("\n");
       })
       .catch(() => {
         setData(healthEl, "status", "unreachable");

@@ -227,6 +227,10 @@ export interface Health {
   model: string | null;
   telemetry_clients: number;
   camera_clients: number;
+  /** new camera frames per second (recent ticks); default null */
+  camera_rate_hz?: number | null;
+  /** why status is degraded although the devices are healthy: loop rate, overruns or camera rate below their configured values */
+  warnings?: string[];
 }
 
 /** Sent before the server closes a WebSocket because of a bad message. */
