@@ -278,6 +278,8 @@ class Console:
                 mode=config.mode,
                 grasp_angles={t.index: t.grasp_angle_deg for t in self.targets},
                 heartbeat_timeout_s=config.heartbeat_timeout_s,
+                hysteresis=config.hysteresis,
+                dwell_frames=config.dwell_frames,
             )
         )
         self._hub: TelemetryHub[Snapshot] = snapshot_hub(
@@ -409,6 +411,10 @@ class Console:
                     self.unit.set_mode(new.mode)
                 if new.suspend_s != cur.suspend_s:
                     self.unit.set_suspend_s(new.suspend_s)
+                if new.hysteresis != cur.hysteresis:
+                    self.unit.set_hysteresis(new.hysteresis)
+                if new.dwell_frames != cur.dwell_frames:
+                    self.unit.set_dwell_frames(new.dwell_frames)
                 if recognizer is not None:
                     self.recognizer = recognizer
                     self.loop.recognizer = recognizer

@@ -258,6 +258,19 @@ class Settings(_Wire):
     mode: Mode
     suspend_s: float = Field(ge=0.0, le=60.0, description="autonomy pause after manual input")
     model: ModelName
+    hysteresis: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=0.5,
+        description="while acting on a target, keep acting until p < θ − hysteresis "
+        "(0: the paper's rule)",
+    )
+    dwell_frames: int = Field(
+        default=1,
+        ge=1,
+        le=30,
+        description="consecutive frames with p ≥ θ before acting on a target (1: the paper's rule)",
+    )
 
 
 class SettingsUpdate(_Input):
@@ -273,6 +286,10 @@ class SettingsUpdate(_Input):
         Annotated[float, AfterValidator(_between(0.0, 60.0, "override hold", " s"))] | None
     ) = Field(default=None, json_schema_extra={"minimum": 0.0, "maximum": 60.0})
     model: ModelName | None = None
+    hysteresis: Annotated[float, AfterValidator(_between(0.0, 0.5, "hysteresis"))] | None = Field(
+        default=None, json_schema_extra={"minimum": 0.0, "maximum": 0.5}
+    )
+    dwell_frames: int | None = Field(default=None, ge=1, le=30)
 
 
 class Health(_Wire):

@@ -78,6 +78,8 @@ class ConsoleConfig(BaseSettings):
     suspend_s: float = Field(3.0, ge=0.0, le=60.0)
     manual_rate_deg_s: float = Field(60.0, gt=0.0, le=720.0)
     heartbeat_timeout_s: float = Field(0.25, gt=0.0, le=5.0)
+    hysteresis: float = Field(0.0, ge=0.0, le=0.5, description="autonomy: keep acting to θ − h")
+    dwell_frames: int = Field(1, ge=1, le=30, description="autonomy: frames ≥ θ before acting")
     rate_hz: float = Field(30.0, gt=0.0, le=240.0, description="control-loop rate")
     max_frame_age_s: float = Field(0.2, gt=0.0, le=5.0, description="older frames block autonomy")
     camera_hz: float = Field(15.0, gt=0.0, le=60.0, description="JPEG stream rate cap")
@@ -136,7 +138,12 @@ class ConsoleConfig(BaseSettings):
 
     def wire_settings(self) -> WireSettings:
         return WireSettings(
-            threshold=self.threshold, mode=self.mode, suspend_s=self.suspend_s, model=self.model
+            threshold=self.threshold,
+            mode=self.mode,
+            suspend_s=self.suspend_s,
+            model=self.model,
+            hysteresis=self.hysteresis,
+            dwell_frames=self.dwell_frames,
         )
 
 

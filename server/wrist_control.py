@@ -14,7 +14,13 @@ Rules:
   ``suspend_s`` (3 s) after the last arrow is released.
 - Otherwise, with a fresh frame, a healthy servo bus and an estimate: a calibrated
   probability below θ holds the current command; at or above θ the wrist is sent to
-  the predicted object's predefined grasp angle.
+  the predicted object's predefined grasp angle (the paper's rule, the default).
+- Optional, off by default: ``hysteresis`` h — while the unit is acting on target k,
+  it keeps acting on k until p falls below θ − h (not θ), so p hovering around θ does
+  not flicker between active and holding; ``dwell_frames`` n — a target must be
+  predicted with p ≥ θ on n consecutive frames before the unit acts on it (also when
+  switching from another target), so one confident wrong frame does not turn the
+  wrist. h = 0 and n = 1 are exactly the paper's rule.
 - Pure manual control ("manual" mode) is the same unit with θ = 1: it never moves the
   wrist by itself (a calibrated probability of exactly 1.0 does not count either).
 - Heartbeat, per connection: every input event carries the ``source`` it came from
@@ -108,8 +114,14 @@ class WristConfig:
     mode: Mode = "shared"
     grasp_angles: dict[int, float] = field(default_factory=dict)
     heartbeat_timeout_s: float = 0.25
+    hysteresis: float = 0.0
+    dwell_frames: int = 1
 
     def validate(self) -> None:
+        if not (math.isfinite(self.hysteresis) and 0.0 <= self.hysteresis <= 0.5):
+            raise WristConfigError(f"hysteresis must be in [0, 0.5], got {self.hysteresis}")
+        if not (isinstance(self.dwell_frames, int) and 1 <= self.dwell_frames <= 30):
+            raise WristConfigError(f"dwell_frames must be 1..30, got {self.dwell_frames}")
         if not (math.isfinite(self.threshold) and 0.0 <= self.threshold <= 1.0):
             raise WristConfigError(f"threshold must be in [0, 1], got {self.threshold}")
         if not (math.isfinite(self.suspend_s) and 0.0 <= self.suspend_s <= 60.0):
@@ -161,6 +173,9 @@ class WristControlUnit:
         self._last_manual_end: float | None = None  # last time a manual wrist command ended
         self._measured: float | None = None
         self._status = AutonomyStatus(AutonomyState.BLOCKED, None, "no estimate yet")
+        self._acting_on: int | None = None  # target of the last ACTIVE decision
+        self._dwelling = False  # the last decision waited for a target's dwell
+        self._streak: tuple[int, int, object] | None = None  # (target, frames, last frame)
 
     # -- configuration ---------------------------------------------------------------
     @property
@@ -181,6 +196,12 @@ class WristControlUnit:
 
     def set_manual_rate(self, deg_s: float) -> None:
         self._set(manual_rate_deg_s=float(deg_s))
+
+    def set_hysteresis(self, hysteresis: float) -> None:
+        self._set(hysteresis=float(hysteresis))
+
+    def set_dwell_frames(self, frames: int) -> None:
+        self._set(dwell_frames=int(frames))
 
     def set_grasp_angles(self, angles: dict[int, float]) -> None:
         self._set(grasp_angles={int(k): float(v) for k, v in angles.items()})
@@ -285,7 +306,14 @@ class WristControlUnit:
         self._integrate(now)
         if arm_wrist_deg is not None and math.isfinite(arm_wrist_deg):
             self._measured = float(arm_wrist_deg)
+        self._dwelling = False
         self._status = self._decide(estimate, now, frame_fresh, bus_healthy)
+        if self._status.state is AutonomyState.ACTIVE:
+            self._acting_on = self._status.target
+        elif not self._dwelling:  # waiting out another target's dwell keeps the current one
+            self._acting_on = None
+            if self._status.state is not AutonomyState.HOLDING:
+                self._streak = None
         return self.command
 
     # -- internals -----------------------------------------------------------------------
@@ -306,11 +334,22 @@ class WristControlUnit:
             return AutonomyStatus(AutonomyState.BLOCKED, None, "no estimate", p, target)
         if self._cfg.mode == "manual":
             return AutonomyStatus(AutonomyState.HOLDING, None, "manual mode (θ = 1)", p, target)
-        if not math.isfinite(p) or p < self._cfg.threshold:
+        theta = self._cfg.threshold
+        keeping = self._acting_on == target
+        floor = theta - self._cfg.hysteresis if keeping else theta
+        if not math.isfinite(p) or p < floor:
+            self._streak = None
+            below = f"θ − h = {floor:g}" if keeping and self._cfg.hysteresis else f"θ = {theta}"
+            return AutonomyStatus(
+                AutonomyState.HOLDING, None, f"p = {p:.3f} below {below}", p, target
+            )
+        frames = self._count_frame(target, estimate)
+        if not keeping and frames < self._cfg.dwell_frames:
+            self._dwelling = True
             return AutonomyStatus(
                 AutonomyState.HOLDING,
                 None,
-                f"p = {p:.3f} below θ = {self._cfg.threshold}",
+                f"p ≥ θ for class {target} on {frames} of {self._cfg.dwell_frames} frames",
                 p,
                 target,
             )
@@ -323,6 +362,19 @@ class WristControlUnit:
         return AutonomyStatus(
             AutonomyState.ACTIVE, None, f"rotating to {angle:g}° for class {target}", p, target
         )
+
+    def _count_frame(self, target: int, estimate: Estimate | None) -> int:
+        """Consecutive frames on which ``target`` had p ≥ θ, this one included (the same
+        frame seen again on a later tick counts once)."""
+        frame = getattr(estimate, "frame_index", None)
+        if self._streak is not None and self._streak[0] == target:
+            _, n, last = self._streak
+            if frame is None or frame != last:
+                n += 1
+        else:
+            n = 1
+        self._streak = (target, n, frame)
+        return n
 
     def _rate(self) -> float:
         return sum(_ARROW_SIGN[k] for k in self._held if k in _ARROW_SIGN)

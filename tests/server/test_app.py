@@ -130,3 +130,16 @@ def test_mjpeg_stream_ends_after_logout(serve) -> None:  # type: ignore[no-untyp
     parts = _mjpeg_parts_until_end(s)
     # At 30 fps and a 50 ms re-check, a couple of frames at most after the logout.
     assert parts <= 10, f"{parts} MJPEG parts; the stream ignored the logout"
+
+
+def test_hysteresis_and_dwell_are_settings_off_by_default(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve()
+    got = s.http.get(f"{s.url}/api/settings").json()
+    assert got["hysteresis"] == 0.0 and got["dwell_frames"] == 1  # the paper's rule
+    r = s.http.put(f"{s.url}/api/settings", json={"hysteresis": 0.05, "dwell_frames": 3})
+    assert r.status_code == 200, r.text
+    cfg = s.console.unit.config
+    assert cfg.hysteresis == 0.05 and cfg.dwell_frames == 3
+    for bad in ({"hysteresis": 0.7}, {"dwell_frames": 0}, {"dwell_frames": 2.5}):
+        assert s.http.put(f"{s.url}/api/settings", json=bad).status_code == 422, bad
+    assert s.console.unit.config.dwell_frames == 3

@@ -15,6 +15,8 @@ def test_defaults_bind_localhost() -> None:
         "mode": "shared",
         "suspend_s": 3.0,
         "model": "bmlp",
+        "hysteresis": 0.0,
+        "dwell_frames": 1,
     }
 
 

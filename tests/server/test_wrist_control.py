@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -337,3 +339,56 @@ def test_release_all_of_one_source_keeps_the_other_and_none_releases_every_one()
     assert u.held_keys == frozenset()
     with pytest.raises(ValueError):
         InputEvent("heartbeat", source=None)
+
+
+# --------------------------------------------------------------------------- hysteresis, dwell
+
+
+def fest(target: int, p: float, frame: int) -> Estimate:
+    return replace(est(target, p), frame_index=frame)
+
+
+def _states(u: WristControlUnit, seq: list[tuple[int, float]]) -> list[str]:
+    out = []
+    for i, (target, p) in enumerate(seq):
+        u.update(fest(target, p, i + 1), i * 0.033)
+        out.append(u.status.state.value)
+    return out
+
+
+HOVER = [(1, p) for p in (0.52, 0.47, 0.51, 0.48, 0.53, 0.46, 0.50, 0.49)]
+
+
+def test_default_is_the_papers_rule_and_flickers_around_theta() -> None:
+    states = _states(unit(), HOVER)
+    assert states == ["active", "holding"] * 4
+
+
+def test_hysteresis_keeps_acting_until_p_falls_below_theta_minus_h() -> None:
+    u = unit(hysteresis=0.05)
+    assert _states(u, HOVER) == ["active"] * 8
+    u.update(fest(1, 0.44, 99), 1.0)  # below θ − h
+    assert u.status.state is AutonomyState.HOLDING
+    u.update(fest(1, 0.47, 100), 1.1)  # not acting any more: the full θ again
+    assert u.status.state is AutonomyState.HOLDING
+
+
+def test_dwell_ignores_one_confident_wrong_frame() -> None:
+    u = unit(dwell_frames=3)
+    seq = [(1, 0.9)] * 3 + [(2, 0.95)] + [(1, 0.9)] * 2
+    assert _states(u, seq) == ["holding", "holding", "active", "holding", "active", "active"]
+    assert u.command.wrist_deg == 45.0  # never went to class 2's −60°
+    # The same frame seen on two ticks counts once.
+    v = unit(dwell_frames=2)
+    v.update(fest(3, 0.9, 7), 0.0)
+    v.update(fest(3, 0.9, 7), 0.033)
+    assert v.status.state is AutonomyState.HOLDING
+    v.update(fest(3, 0.9, 8), 0.066)
+    assert v.status.state is AutonomyState.ACTIVE and v.command.wrist_deg == 90.0
+
+
+def test_hysteresis_and_dwell_are_validated() -> None:
+    with pytest.raises(UserError):
+        unit(hysteresis=0.6)
+    with pytest.raises(UserError):
+        unit(dwell_frames=0)

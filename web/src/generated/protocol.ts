@@ -114,6 +114,10 @@ export interface Settings {
   /** autonomy pause after manual input; ≥ 0.0, ≤ 60.0 */
   suspend_s: number;
   model: "bmlp" | "bgru";
+  /** while acting on a target, keep acting until p < θ − hysteresis (0: the paper's rule); ≥ 0.0, ≤ 0.5; default 0.0 */
+  hysteresis?: number;
+  /** consecutive frames with p ≥ θ before acting on a target (1: the paper's rule); ≥ 1, ≤ 30; default 1 */
+  dwell_frames?: number;
 }
 
 /**
@@ -130,6 +134,10 @@ export interface SettingsUpdate {
   suspend_s?: number | null;
   /** default null */
   model?: "bmlp" | "bgru" | null;
+  /** ≥ 0.0, ≤ 0.5; default null */
+  hysteresis?: number | null;
+  /** ≥ 1, ≤ 30; default null */
+  dwell_frames?: number | null;
 }
 
 /** First message on ``/ws/telemetry``: what the client needs before the first tick. */
