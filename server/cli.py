@@ -1,4 +1,4 @@
-"""``grasp serve``, ``grasp demo``, ``grasp bench console`` and ``grasp bench load``."""
+"""``grasp serve``, ``grasp demo`` and the ``grasp bench`` console, load and autonomy runs."""
 
 from __future__ import annotations
 
@@ -258,6 +258,23 @@ def cmd_bench_load(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_autonomy(args: argparse.Namespace) -> int:
+    from server.bench_autonomy import format_report, run_autonomy_bench
+
+    if args.reaches < 1:
+        raise UserError("--reaches must be at least 1, e.g. --reaches 12")
+    report = run_autonomy_bench(
+        reaches=args.reaches,
+        seed=args.seed,
+        threshold=args.threshold,
+        image_size=args.image_size,
+        checkpoints=args.checkpoints,
+        model=args.model,
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fmt = HelpFormatter
     p = sub.add_parser(
@@ -346,6 +363,29 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_load)
+
+    p = bsub.add_parser(
+        "autonomy",
+        help="wrong turns and time to the correct turn with hysteresis / dwell settings",
+        formatter_class=fmt,
+        description=(
+            "Run the same scripted run of simulated reaches (shipped recognizer, real loop\n"
+            "and wrist control unit, simulated clock, no operator input) with the paper's\n"
+            "rule and with hysteresis and dwell, and report wrong turns, reaches ending\n"
+            "on a wrong angle, time to the correct turn and active/holding flicker.\n\n"
+            "examples:\n"
+            "  grasp bench autonomy\n"
+            "  grasp bench autonomy --reaches 24 --seed 1 --json\n"
+        ),
+    )
+    p.add_argument("--reaches", type=int, default=12, help="reaches in the scripted run")
+    p.add_argument("--seed", type=int, default=0, help="seed of targets and trajectories")
+    p.add_argument("--threshold", type=float, default=0.5, help="θ")
+    p.add_argument("--image-size", type=int, dest="image_size", default=224, help="render px")
+    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_bench_autonomy)
 
 
 def _bench_parser(
