@@ -36,6 +36,7 @@ from server.protocol import (
     ControlAck,
     Health,
     HelloMessage,
+    Key,
     KeyDown,
     KeyUp,
     ModelName,
@@ -306,6 +307,8 @@ class Console:
                 seed=config.seed,
             )
         self._tick_times: collections.deque[float] = collections.deque(maxlen=91)
+        # Keys the deadman released per connection, reported in that connection's next ack.
+        self._released: dict[str, set[str]] = {}
         # (tick time, overruns so far, frame) of the last ~3 s: health's recent rates.
         self._recent: collections.deque[tuple[float, int, tuple[str, int] | None]] = (
             collections.deque(maxlen=max(2, int(3 * config.rate_hz) + 1))
@@ -321,6 +324,14 @@ class Console:
 
     # -- loop thread -------------------------------------------------------------------
     def _on_tick(self, tick: Tick) -> None:
+        expired = self.unit.take_expired()  # the unit belongs to this (the loop) thread
+        if expired:
+            with self._lock:
+                for e in expired:
+                    keys = self._released.setdefault(e.source, set())
+                    keys.update(k for k in e.keys if k in ("space", "left", "right"))
+                if len(self._released) > 1000:  # connections that never asked again
+                    self._released.clear()
         reach = self.director.poll() if self.director is not None else NO_REACH
         s = self._settings
         self._tick_times.append(tick.t)
@@ -445,7 +456,14 @@ class Console:
                 err = "reaches are simulated; start the console with --devices sim"
             else:
                 err = self.director.request(msg)
-        return ControlAck(type="ack", ok=err is None, for_type=msg.type, error=err)
+        released: list[Key] = []
+        if source:
+            with self._lock:
+                got = self._released.pop(source, None)
+            released = sorted(got) if got else []  # type: ignore[arg-type]
+        return ControlAck(
+            type="ack", ok=err is None, for_type=msg.type, error=err, released=released
+        )
 
     def measured_rate_hz(self) -> float:
         ts = list(self._tick_times)

@@ -246,6 +246,12 @@ class ControlAck(_Wire):
     ok: bool
     for_type: str | None = Field(description="type of the message answered")
     error: str | None
+    released: list[Key] = Field(
+        default_factory=list,
+        description="keys the server released for this connection since its previous ack "
+        "because no input arrived within the heartbeat timeout (the fail-safe); a client "
+        "whose key is still down should say so and send keydown again",
+    )
 
 
 # --------------------------------------------------------------------------- REST

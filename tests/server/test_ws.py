@@ -217,3 +217,28 @@ def test_frozen_tab_releases_its_arrow_although_another_tab_sends_heartbeats(ser
             assert m.wrist.commanded_deg < 30.0
 
     asyncio.run(main())
+
+
+def test_the_next_ack_says_which_keys_the_server_released(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve(heartbeat_timeout_s=0.25, manual_rate_deg_s=60.0)
+
+    async def main() -> None:
+        async with (
+            connect(f"{s.ws}/ws/telemetry", additional_headers=s.headers) as tel,
+            connect(f"{s.ws}/ws/control", additional_headers=s.headers) as ctl,
+        ):
+            await tel.recv()
+            ack = await _send(ctl, {"type": "keydown", "key": "right"})
+            assert ack.ok and ack.released == []
+            seen: list[float] = []
+
+            def stopped(m: TelemetryMessage) -> bool:  # turned, then 5 ticks unchanged
+                seen.append(m.wrist.commanded_deg)
+                return len(seen) > 6 and seen[-1] > seen[0] and len(set(seen[-5:])) == 1
+
+            await _until(tel, stopped)  # silent: the deadman released →
+            ack = await _send(ctl, {"type": "heartbeat"})
+            assert ack.ok and ack.released == ["right"]
+            assert (await _send(ctl, {"type": "heartbeat"})).released == []  # said once
+
+    asyncio.run(main())

@@ -440,3 +440,35 @@ def test_health_line_warns_when_the_camera_is_slower_than_configured(
         expect(health).to_have_attribute("data-status", "degraded", timeout=TIMEOUT_MS)
         expect(health).to_contain_text("camera at", timeout=TIMEOUT_MS)
         expect(health).to_contain_text("below 100")
+
+
+def test_a_key_the_server_released_is_shown_and_pressed_again(page: Any, base_url: str) -> None:
+    """The page's main thread stalls (600 ms busy loop) while → is held: its heartbeats
+    come too late and the server's fail-safe releases the key. The next ack says so; the
+    page shows it and, the key still being down, presses it again."""
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    tid(page, "mode-manual").click()
+    expect(tid(page, "autonomy-state")).to_have_attribute(
+        "data-state", "holding", timeout=TIMEOUT_MS
+    )
+    page.keyboard.down("ArrowRight")
+    expect(tid(page, "held-keys")).to_have_attribute("data-held", "right")
+    expect(tid(page, "autonomy-state")).to_have_attribute(
+        "data-state", "suspended", timeout=TIMEOUT_MS
+    )
+    page.evaluate("() => { const t = performance.now(); while (performance.now() - t < 600) {} }")
+    held = tid(page, "held-keys")
+    expect(held).to_have_attribute("data-server-released", "right", timeout=TIMEOUT_MS)
+    expect(held).to_have_attribute("data-reasserted", "1")
+    expect(tid(page, "settings-status")).to_contain_text("no heartbeat reached it in time")
+    # Pressed again: the wrist keeps turning while the key is down.
+    before = deg(page, "wrist-commanded")
+    page.wait_for_function(
+        "d => Number(document.querySelector('[data-testid=wrist-commanded]').dataset.deg) > d + 3",
+        arg=before,
+        timeout=TIMEOUT_MS,
+    )
+    page.keyboard.up("ArrowRight")
+    expect(held).to_have_attribute("data-held", "")

@@ -12,6 +12,7 @@ export class ManualControl {
   private readonly held = new Set<Key>();
   private heartbeatTimer: number | null = null;
   private readonly listeners = new Set<(held: ReadonlySet<Key>) => void>();
+  private readonly releasedListeners = new Set<(released: readonly Key[], reasserted: readonly Key[]) => void>();
 
   constructor(private readonly send: Send) {}
 
@@ -42,6 +43,20 @@ export class ManualControl {
     if (this.held.has(key)) return;
     this.send(keyDown(key));
     this.send(keyUp(key));
+  }
+
+  /** The server released `keys` itself (its heartbeat timeout fired: our messages came
+   *  too late). A key that is still down here is pressed again at once; returns the keys
+   *  re-asserted so the page can say what happened. */
+  serverReleased(keys: readonly Key[]): Key[] {
+    const again = keys.filter((k) => this.held.has(k) && k !== "space");
+    for (const k of again) this.send(keyDown(k));
+    for (const fn of this.releasedListeners) fn(keys, again);
+    return again;
+  }
+
+  onServerRelease(fn: (released: readonly Key[], reasserted: readonly Key[]) => void): void {
+    this.releasedListeners.add(fn);
   }
 
   /** Focus lost / page hidden / socket reconnected: nothing may stay held. */

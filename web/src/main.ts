@@ -11,7 +11,7 @@ import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
 import { SettingsPanel } from "./settings";
 import { Traces } from "./traces";
 import { PROTOCOL_VERSION, parseServerMessage, scriptedRun, selectTarget, stopRun, telemetryView } from "./wire";
-import type { HelloMessage, TargetInfo, TelemetryView } from "./wire";
+import type { HelloMessage, Key, TargetInfo, TelemetryView } from "./wire";
 import { ReconnectingSocket } from "./ws";
 import type { ConnState } from "./ws";
 import { canControl, getMe, renderNav } from "./common/auth";
@@ -111,7 +111,17 @@ function main(me: Me | null): void {
     onMessage: (data) => {
       if (typeof data !== "string") return;
       try {
-        const reply = JSON.parse(data) as { type?: string; ok?: boolean; error?: string | null };
+        const reply = JSON.parse(data) as {
+          type?: string;
+          ok?: boolean;
+          error?: string | null;
+          released?: Key[];
+        };
+        // The server's fail-safe released keys (our messages arrived late): show it and
+        // press again what is still held down here.
+        if (reply.type === "ack" && reply.released !== undefined && reply.released.length > 0) {
+          manual.serverReleased(reply.released);
+        }
         if ((reply.type === "ack" && reply.ok === false) || reply.type === "error") {
           setText(status, `control: ${reply.error ?? "rejected"}`);
           status.classList.add("error");
@@ -138,6 +148,18 @@ function main(me: Me | null): void {
     setText(heldEl, keys === "" ? "" : `holding: ${keys}`);
     byTestId("btn-left").classList.toggle("pressed", held.has("left"));
     byTestId("btn-right").classList.toggle("pressed", held.has("right"));
+  });
+  manual.onServerRelease((released, again) => {
+    const keys = released.join(" ");
+    setData(heldEl, "serverReleased", keys);
+    const n = Number(heldEl.dataset["reasserted"] ?? "0") + again.length;
+    setData(heldEl, "reasserted", String(n));
+    setText(
+      status,
+      `the arm stopped ${keys}: no heartbeat reached it in time` +
+        (again.length > 0 ? ` — still held, pressed again` : ` — released`),
+    );
+    status.classList.add("error");
   });
   attachHoldButton(byTestId("btn-left"), manual, "left");
   attachHoldButton(byTestId("btn-right"), manual, "right");

@@ -217,6 +217,8 @@ export interface ControlAck {
   /** type of the message answered */
   for_type: string | null;
   error: string | null;
+  /** keys the server released for this connection since its previous ack because no input arrived within the heartbeat timeout (the fail-safe); a client whose key is still down should say so and send keydown again */
+  released?: ("space" | "left" | "right")[];
 }
 
 /** ``GET /api/health``. */
