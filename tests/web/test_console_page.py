@@ -442,10 +442,7 @@ def test_health_line_warns_when_the_camera_is_slower_than_configured(
         expect(health).to_contain_text("below 100")
 
 
-def test_a_key_the_server_released_is_shown_and_pressed_again(page: Any, base_url: str) -> None:
-    """The page's main thread stalls (600 ms busy loop) while → is held: its heartbeats
-    come too late and the server's fail-safe releases the key. The next ack says so; the
-    page shows it and, the key still being down, presses it again."""
+def _hold_right_in_manual_mode(page: Any, base_url: str) -> None:
     from playwright.sync_api import expect
 
     open_console(page, base_url)
@@ -458,7 +455,54 @@ def test_a_key_the_server_released_is_shown_and_pressed_again(page: Any, base_ur
     expect(tid(page, "autonomy-state")).to_have_attribute(
         "data-state", "suspended", timeout=TIMEOUT_MS
     )
-    page.evaluate("() => { const t = performance.now(); while (performance.now() - t < 600) {} }")
+
+
+def _stall_main_thread(page: Any, ms: int) -> None:
+    page.evaluate(
+        "ms => { const t = performance.now(); while (performance.now() - t < ms) {} }", ms
+    )
+
+
+def test_heartbeats_keep_their_pace_while_the_page_is_busy(
+    page: Any, base_url: str, served: Served
+) -> None:
+    """A 600 ms stall of the page's main thread (heavy drawing) no longer lets the
+    server's 250 ms fail-safe release a held key: the heartbeats come from a worker."""
+    from playwright.sync_api import expect
+
+    _hold_right_in_manual_mode(page, base_url)
+    _stall_main_thread(page, 600)
+    before = deg(page, "wrist-commanded")
+    page.wait_for_function(
+        "d => Number(document.querySelector('[data-testid=wrist-commanded]').dataset.deg) > d + 3",
+        arg=before,
+        timeout=TIMEOUT_MS,
+    )
+    held = tid(page, "held-keys")
+    expect(held).not_to_have_attribute("data-server-released", "right")
+    assert "right" in served.console.unit.held_keys
+    page.keyboard.up("ArrowRight")
+    expect(held).to_have_attribute("data-held", "")
+
+
+def test_a_key_the_server_released_is_shown_and_pressed_again(
+    page: Any, web_dist: Path, tmp_path: Path
+) -> None:
+    """The page's main thread freezes for 1.6 s while → is held: past the worker's 1 s
+    watchdog its heartbeats stop and the server's fail-safe releases the key. The next
+    ack says so; the page shows it and, the key still being down, presses it again."""
+
+    # Slow rotation, so the wrist is far from its limit after the freeze.
+    with _served(web_dist, tmp_path, manual_rate_deg_s=20.0) as s:
+        browser_login(page, s.url, s.token)
+        _check_release_and_reassert(page, s.url)
+
+
+def _check_release_and_reassert(page: Any, base_url: str) -> None:
+    from playwright.sync_api import expect
+
+    _hold_right_in_manual_mode(page, base_url)
+    _stall_main_thread(page, 1600)
     held = tid(page, "held-keys")
     expect(held).to_have_attribute("data-server-released", "right", timeout=TIMEOUT_MS)
     expect(held).to_have_attribute("data-reasserted", "1")

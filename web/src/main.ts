@@ -7,6 +7,7 @@ import { CameraView } from "./camera";
 import { ConsoleView, RateMeter } from "./console";
 import { byTestId, setData, setText } from "./dom";
 import { WristGauge } from "./gauge";
+import { ControlChannel } from "./control_channel";
 import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
 import { SettingsPanel } from "./settings";
 import { Traces } from "./traces";
@@ -106,10 +107,10 @@ function main(me: Me | null): void {
   const status = byTestId("settings-status");
   let loopHz: number | null = null;
 
-  const control = new ReconnectingSocket({
+  // The control socket and its heartbeats live in a Web Worker (control_channel.ts).
+  const control = new ControlChannel({
     path: "/ws/control",
     onMessage: (data) => {
-      if (typeof data !== "string") return;
       try {
         const reply = JSON.parse(data) as {
           type?: string;
@@ -132,12 +133,8 @@ function main(me: Me | null): void {
     },
     onState: (s) => {
       setData(byTestId("conn-control"), "state", s);
-      if (s === "open") {
-        manual.releaseAll(); // a fresh connection starts with nothing held
-        manual.startHeartbeat(100);
-      } else {
-        manual.stopHeartbeat();
-      }
+      // A fresh connection starts with nothing held; the worker sends the heartbeats.
+      if (s === "open") manual.releaseAll();
     },
   });
   const manual = new ManualControl((msg) => control.send(msg));
