@@ -275,6 +275,18 @@ def cmd_bench_autonomy(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bench_keys(args: argparse.Namespace) -> int:
+    from server.bench_keys import format_report, run_keys_bench
+
+    if args.trials < 1:
+        raise UserError("--trials must be at least 1, e.g. --trials 20")
+    report = run_keys_bench(
+        trials=args.trials, rate_hz=args.rate_hz, checkpoints=args.checkpoints, model=args.model
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fmt = HelpFormatter
     p = sub.add_parser(
@@ -386,6 +398,27 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_autonomy)
+
+    p = bsub.add_parser(
+        "keys",
+        help="keydown in a real browser → servo command latency",
+        formatter_class=fmt,
+        description=(
+            "Run the console (simulated arm, manual mode) with the built web client and\n"
+            "press arrow keys in headless Chromium; report the time from each key press\n"
+            "to the servo command that turns the wrist (p50/p95/max). Needs web/dist\n"
+            "(make web), playwright and /usr/bin/chromium.\n\n"
+            "examples:\n"
+            "  grasp bench keys\n"
+            "  grasp bench keys --trials 40 --json\n"
+        ),
+    )
+    p.add_argument("--trials", type=int, default=20, help="key presses")
+    p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
+    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_bench_keys)
 
 
 def _bench_parser(
