@@ -414,6 +414,7 @@ class WristControlUnit:
             at = max(deadline, self._integrated_to or deadline)
             self._release([src], at)
             self._expired.append(ExpiredKeys(src, keys, at))
+            del self._expired[:-100]  # bounded when nobody takes them
             log.info("released %s of %s: no input for %.2f s", sorted(keys), src, timeout)
         # Forget sources that hold nothing and went silent long ago (bounded memory).
         for src in [s for s, t in self._last_input.items() if now - t > 60.0]:
