@@ -1,9 +1,10 @@
 """``grasp bench load``: the control loop's rate and the deadman stop time while the web
 server is under load (login flood + telemetry observers).
 
-The console runs on the simulated arm behind a real uvicorn on 127.0.0.1, as in
-``grasp bench console``. A separate process (so that the load's own Python does not
-share this process's GIL) runs ``flooders`` clients that send failed logins
+The console runs on the simulated arm behind a real uvicorn on 127.0.0.1, with its
+control loop in its own process (``server.loop_process``; ``--in-process``: as a thread
+of the web server's process, for comparison). A separate process (so that the load's
+own Python does not share this process's GIL) runs ``flooders`` clients that send failed logins
 (``POST /api/login`` with random usernames and a wrong password) as fast as the server
 answers, and ``observers`` WebSocket clients that read ``/ws/telemetry``. Meanwhile this
 process measures:
@@ -153,6 +154,15 @@ def _last_change(ticks: list[tuple[float, float]], since: float) -> float:
 # --------------------------------------------------------------------------- the run
 
 
+def _latest_tick(console: Any) -> tuple[float, int, int]:
+    """(time, index, overruns so far) of the newest tick the web side has received."""
+    got = console.hub.latest()
+    if got is None:
+        raise RuntimeError("no tick received from the control loop")
+    tick = got[1].tick
+    return float(tick.t), int(tick.index), int(tick.overruns)
+
+
 def run_load_bench(
     *,
     seconds: float = 15.0,
@@ -162,8 +172,11 @@ def run_load_bench(
     rate_hz: float = 30.0,
     checkpoints: Path | None = None,
     model: ModelName = "bmlp",
+    in_process: bool = False,
 ) -> dict[str, Any]:
-    """Run the benchmark; returns the report as a dict (see the module docstring)."""
+    """Run the benchmark; returns the report as a dict (see the module docstring).
+    ``in_process`` runs the loop as a thread of the web server's process (as before
+    ``server.loop_process``), for comparison."""
     from server.app import ServerThread, create_app
     from server.auth import Auth
     from server.console import build_console
@@ -180,7 +193,13 @@ def run_load_bench(
     if checkpoints is not None:
         overrides["checkpoints"] = checkpoints
     config = load_config(None, overrides)
-    console = build_console(config, require_model=False)
+    console: Any
+    if in_process:
+        console = build_console(config, require_model=False)
+    else:
+        from server.loop_process import build_loop_process
+
+        console = build_loop_process(config, require_model=False)
     tmp = tempfile.TemporaryDirectory(prefix="grasp-bench-")
     auth = Auth.open(sqlite_url(Path(tmp.name) / "bench.db"))
     pw_obs, pw_op = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
@@ -203,15 +222,16 @@ def run_load_bench(
         proc.start()
         if not ready.wait(60):
             raise RuntimeError("the load process did not start within 60 s")
-        s0 = console.loop.stats()
+        s0 = _latest_tick(console)
         t0 = time.monotonic()
         ws_base = server.url.replace("http://", "ws://")
         stops = asyncio.run(_deadman_trials(ws_base, op_token, trials, hold_s=0.5))
         left = seconds - (time.monotonic() - t0)
         if left > 0:
             time.sleep(left)  # the load keeps running; only the loop is measured now
-        wall = time.monotonic() - t0
-        s1 = console.loop.stats()
+        s1 = _latest_tick(console)
+        wall = s1[0] - s0[0]  # loop clock between the two ticks
+        h1 = console.health()
         stop.set()
         load = out.get(timeout=60)
         proc.join(30)
@@ -223,16 +243,17 @@ def run_load_bench(
         console.stop()
         auth.close()
         tmp.cleanup()
-    cycles = s1["cycles"] - s0["cycles"]
+    cycles = s1[1] - s0[1]
     period = 1.0 / rate_hz
     return {
         "target_rate_hz": rate_hz,
         "seconds": wall,
         "flooders": flooders,
         "observers": observers,
-        "recognizer": None if console.recognizer is None else console.recognizer.model_name,
+        "recognizer": h1.model,
+        "loop": "thread of the web process" if in_process else "own process",
         "loop_rate_hz": cycles / wall,
-        "loop_overruns": s1["overruns"] - s0["overruns"],
+        "loop_overruns": s1[2] - s0[2],
         "loop_cycles": cycles,
         "heartbeat_timeout_s": config.heartbeat_timeout_s,
         "deadman_stop_s": stops,
@@ -251,7 +272,7 @@ def format_report(r: dict[str, Any]) -> str:
     statuses = ", ".join(f"{k}: {v}" for k, v in sorted(r["login_statuses"].items()))
     return "\n".join(
         [
-            f"load benchmark: sim devices, recognizer {rec}, loop target "
+            f"load benchmark: sim devices, recognizer {rec}, loop ({r['loop']}) target "
             f"{r['target_rate_hz']:g} Hz, {r['seconds']:.1f} s",
             f"load: {r['flooders']} login-flood clients ({r['logins_per_s']:.0f} logins/s; "
             f"{statuses}), {r['observers']} telemetry observers "

@@ -131,7 +131,12 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
             config.database_url,
         )
     try:
-        console = build_console(config)
+        if config.loop_process:
+            from server.loop_process import build_loop_process
+
+            console: Any = build_loop_process(config)
+        else:
+            console = build_console(config)
     except BaseException:
         auth.close()
         raise
@@ -253,6 +258,7 @@ def cmd_bench_load(args: argparse.Namespace) -> int:
         rate_hz=args.rate_hz,
         checkpoints=args.checkpoints,
         model=args.model,
+        in_process=args.in_process,
     )
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
@@ -364,12 +370,19 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "  grasp bench load\n"
             "  grasp bench load --flooders 16 --observers 20 --seconds 20 --json\n"
             "  grasp bench load --flooders 0 --observers 0     # the unloaded baseline\n"
+            "  grasp bench load --in-process                   # loop in the web process\n"
         ),
     )
     p.add_argument("--seconds", type=float, default=15.0, help="measuring time")
     p.add_argument("--flooders", type=int, default=16, help="failed-login clients")
     p.add_argument("--observers", type=int, default=20, help="telemetry WebSocket clients")
     p.add_argument("--trials", type=int, default=5, help="deadman stop measurements")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        dest="in_process",
+        help="run the loop as a thread of the web process (the old layout) for comparison",
+    )
     p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
     p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")

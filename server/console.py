@@ -97,6 +97,26 @@ class _Request:
     targets: tuple[int, ...]  # empty: stop
 
 
+def demo_request_error(msg: SelectTarget | ScriptedRun | StopRun, n_targets: int) -> str | None:
+    """Why a demo request cannot be carried out with ``n_targets`` objects (None: it can)."""
+
+    def check(target: int) -> str | None:
+        if not 0 <= target < n_targets:
+            return f"target {target} does not exist; pick 0..{n_targets - 1}"
+        return None
+
+    if isinstance(msg, SelectTarget):
+        return check(msg.target)
+    if isinstance(msg, ScriptedRun) and msg.targets is not None:
+        if not msg.targets:
+            return "scripted_run targets is empty; give at least one target or omit it"
+        for t in msg.targets:
+            err = check(t)
+            if err:
+                return err
+    return None
+
+
 class ReachDirector:
     """Turns ``select_target`` / ``scripted_run`` / ``stop_run`` into simulated reaches.
 
@@ -134,29 +154,18 @@ class ReachDirector:
         self._reach = NO_REACH
         self._traj: tuple[Any, float] | None = None
 
-    def _check(self, target: int) -> str | None:
-        if not 0 <= target < len(self.targets):
-            return f"target {target} does not exist; pick 0..{len(self.targets) - 1}"
-        return None
-
     def request(self, msg: SelectTarget | ScriptedRun | StopRun) -> str | None:
         """Queue a demo request; returns an error message when it is invalid."""
+        err = demo_request_error(msg, len(self.targets))
+        if err is not None:
+            return err
         if isinstance(msg, StopRun):
             self._requests.put(_Request(()))
             return None
         if isinstance(msg, SelectTarget):
-            err = self._check(msg.target)
-            if err:
-                return err
             self._requests.put(_Request((msg.target,)))
             return None
         if msg.targets is not None:
-            if not msg.targets:
-                return "scripted_run targets is empty; give at least one target or omit it"
-            for t in msg.targets:
-                err = self._check(t)
-                if err:
-                    return err
             plan = tuple(msg.targets)
         else:
             rng = np.random.default_rng(msg.seed)
@@ -307,8 +316,10 @@ class Console:
                 seed=config.seed,
             )
         self._tick_times: collections.deque[float] = collections.deque(maxlen=91)
-        # Keys the deadman released per connection, reported in that connection's next ack.
+        # Keys the deadman released per connection, reported in that connection's next ack
+        # (or, with released_in_acks False, taken by take_released: server.loop_process).
         self._released: dict[str, set[str]] = {}
+        self.released_in_acks = True
         # (tick time, overruns so far, frame) of the last ~3 s: health's recent rates.
         self._recent: collections.deque[tuple[float, int, tuple[str, int] | None]] = (
             collections.deque(maxlen=max(2, int(3 * config.rate_hz) + 1))
@@ -457,13 +468,19 @@ class Console:
             else:
                 err = self.director.request(msg)
         released: list[Key] = []
-        if source:
+        if source and self.released_in_acks:
             with self._lock:
                 got = self._released.pop(source, None)
             released = sorted(got) if got else []  # type: ignore[arg-type]
         return ControlAck(
             type="ack", ok=err is None, for_type=msg.type, error=err, released=released
         )
+
+    def take_released(self) -> dict[str, set[str]]:
+        """Every connection's keys the deadman released since the last call."""
+        with self._lock:
+            out, self._released = self._released, {}
+        return out
 
     def measured_rate_hz(self) -> float:
         ts = list(self._tick_times)

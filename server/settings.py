@@ -70,6 +70,12 @@ class ConsoleConfig(BaseSettings):
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
     viser_port: int = Field(8080, ge=0, le=65535, description="3-D view port (0 = any free)")
     viser: bool = Field(True, description="run the Viser 3-D view")
+    loop_process: bool = Field(
+        True, description="run the control loop in its own process (docs/console.md)"
+    )
+    loop_nice: int = Field(
+        -5, ge=-20, le=19, description="niceness change of the loop process (needs privilege)"
+    )
     devices: Literal["sim", "real"] = "sim"
     model: ModelName = "bmlp"
     checkpoints: Path = Field(DEFAULT_CHECKPOINTS, description="folder of trained models")

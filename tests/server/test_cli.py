@@ -44,6 +44,9 @@ def test_serve_runs_until_sigterm_and_stops_cleanly(
     from server import console as console_mod
     from tests.server.conftest import make_console
 
+    # A console on fake devices in this process (the product runs the loop in its own
+    # process: tests/server/test_loop_process.py).
+    monkeypatch.setenv("GRASP_LOOP_PROCESS", "false")
     console, _ = make_console()
     stopped = threading.Event()
     real_stop = console.stop

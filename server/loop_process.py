@@ -1,0 +1,503 @@
+"""The control loop in its own process, so that nothing the web server does (a login
+flood, many telemetry observers, JSON and JPEG encoding) takes CPU or GIL time from it.
+
+Why a process: the loop and the web server shared one Python process, and with it the
+GIL: 16 clients sending failed logins and 20 observers took the 30 Hz loop down to
+about 19 Hz even with cheap throttled answers (docs/security.md). A second process has
+its own interpreter and GIL; the operating system schedules it like any other.
+
+Design:
+
+* the **loop process** (:func:`_loop_main`) builds the ordinary in-process
+  :class:`~server.console.Console` (devices, recognizer, wrist control unit, the demo's
+  reach director; no 3-D view, no web server) and runs its control-loop thread. Each
+  tick is handed to a one-slot mailbox that a sender thread ships to the web process:
+  the loop never blocks on the pipe; when the web process reads slowly, older ticks are
+  dropped (telemetry is newest-wins anyway) while released keys are merged, not lost.
+  A command thread applies what the web process sends: operator input (stamped with the
+  loop process's clock on arrival, so the deadman measures what actually reached the
+  loop), settings changes (answered), stop.
+* the **web process** uses :class:`LoopProcess` as the app's backend: it owns the
+  telemetry hub, the study recorder's listeners and the 3-D view, answers ``hello``,
+  ``get_settings`` and ``health`` from what the loop process reported, validates demo
+  requests itself so that every control message is acknowledged at once, and forwards
+  the rest over the pipe.
+
+If the loop process dies, health reports ``degraded`` with the fault; the servo keeps
+its last command (the hardware holds position) and no more commands are sent.
+
+This module imports no HTTP code: it is control-side code that the web side calls.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import logging
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+from collections.abc import Callable
+from multiprocessing.connection import Connection
+from typing import Any
+
+from core.errors import UserError
+from server.protocol import (
+    PROTOCOL_VERSION,
+    AnyControl,
+    ControlAck,
+    Health,
+    HelloMessage,
+    Key,
+    KeyDown,
+    KeyUp,
+    ScriptedRun,
+    SelectTarget,
+    Settings,
+    SettingsUpdate,
+    StopRun,
+    TargetInfo,
+)
+from server.settings import ConsoleConfig
+from server.telemetry import Snapshot, TelemetryHub, snapshot_hub
+
+log = logging.getLogger(__name__)
+
+#: Ticks between two health reports of the loop process.
+HEALTH_EVERY = 5
+START_TIMEOUT_S = 120.0
+
+
+# --------------------------------------------------------------------------- loop process
+
+
+class _Mailbox:
+    """One slot: the newest tick, plus every released key since the last take."""
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self._item: tuple[Snapshot, Any, Health | None] | None = None
+        self._released: dict[str, set[str]] = {}
+        self._closed = False
+
+    def put(
+        self, snap: Snapshot, pose: Any, health: Health | None, released: dict[str, set[str]]
+    ) -> None:
+        with self._cv:
+            old_health = self._item[2] if self._item is not None else None
+            self._item = (snap, pose, health or old_health)
+            for src, keys in released.items():
+                self._released.setdefault(src, set()).update(keys)
+            self._cv.notify()
+
+    def take(self) -> tuple[tuple[Snapshot, Any, Health | None], dict[str, set[str]]] | None:
+        with self._cv:
+            while self._item is None and not self._closed:
+                self._cv.wait(0.5)
+            if self._item is None:
+                return None
+            item, released = self._item, self._released
+            self._item, self._released = None, {}
+            return item, released
+
+    def close(self) -> None:
+        with self._cv:
+            self._closed = True
+            self._cv.notify()
+
+
+def _raise_priority(nice: int) -> None:
+    """Run the loop process at niceness ``nice`` relative to the web process (negative:
+    ahead of it when the CPU is saturated). Lowering niceness needs the privilege to do
+    so (root or CAP_SYS_NICE); without it the loop runs at normal priority (logged)."""
+    if nice == 0:
+        return
+    try:
+        os.nice(nice)
+    except (PermissionError, OSError) as e:
+        log.warning("control loop keeps normal priority (niceness %+d refused: %s)", nice, e)
+    else:
+        log.info("control loop runs at niceness %+d", nice)
+
+
+def _loop_main(config: ConsoleConfig, require_model: bool, conn: Connection) -> None:
+    """Entry point of the loop process."""
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname)-7s %(name)s: %(message)s"
+    )
+    from server.console import build_console
+
+    # Ctrl-C reaches the whole process group: the web process stops this one in order.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _raise_priority(config.loop_nice)
+    send_lock = threading.Lock()
+
+    def send(msg: tuple[Any, ...]) -> None:
+        with send_lock:
+            conn.send(msg)
+
+    try:
+        console = build_console(
+            config.model_copy(update={"viser": False}), require_model=require_model
+        )
+    except BaseException as e:
+        send(("failed", f"{type(e).__name__}: {e}" if not isinstance(e, UserError) else str(e)))
+        return
+    console.released_in_acks = False
+    box = _Mailbox()
+    count = itertools.count()
+
+    def on_tick(snap: Snapshot) -> None:  # the loop thread: never blocks
+        n = next(count)
+        pose = console.director.forearm_pose() if console.director is not None else None
+        health = console.health() if n % HEALTH_EVERY == 0 else None
+        box.put(snap, pose, health, console.take_released())
+
+    def sender() -> None:
+        while True:
+            got = box.take()
+            if got is None:
+                return
+            (snap, pose, health), released = got
+            try:
+                send(("tick", snap, pose, health, released))
+            except (OSError, EOFError, ValueError):
+                return
+
+    console.tick_listeners.append(on_tick)
+    try:
+        console.start()
+    except BaseException as e:
+        send(("failed", str(e)))
+        return
+    send(
+        (
+            "ready",
+            {
+                "class_names": list(console.class_names),
+                "targets": [t.model_dump() for t in console.targets],
+                "settings": console.get_settings().model_dump(),
+                "demo": console.director is not None,
+                "model": None if console.recognizer is None else console.recognizer.model_name,
+            },
+        )
+    )
+    threading.Thread(target=sender, name="loop-sender", daemon=True).start()  # after ready
+    try:
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                break  # the web process is gone: stop
+            kind = msg[0]
+            if kind == "control":
+                console.control(msg[1], source=msg[2])
+            elif kind == "settings":
+                _, req, update = msg
+                try:
+                    got = asyncio.run(console.update_settings(update))
+                    send(("settings", req, got.model_dump(), None))
+                except UserError as e:
+                    send(("settings", req, None, str(e)))
+                except Exception as e:
+                    log.exception("settings change failed")
+                    send(("settings", req, None, f"{type(e).__name__}: {e}"))
+            elif kind == "stop":
+                break
+    finally:
+        box.close()
+        console.stop()
+
+
+# --------------------------------------------------------------------------- web process
+
+
+class LoopProcess:
+    """The app's backend (``server.app.ConsoleBackend``) over a loop in another process."""
+
+    def __init__(self, config: ConsoleConfig, *, require_model: bool = True) -> None:
+        self.config = config
+        self._require_model = require_model
+        self._ctx = mp.get_context("spawn")
+        self._conn, child = self._ctx.Pipe(duplex=True)
+        self._proc = self._ctx.Process(
+            target=_loop_main,
+            args=(config, require_model, child),
+            name="grasp-control-loop",
+            daemon=True,
+        )
+        self._child_conn = child
+        self._send_lock = threading.Lock()
+        self._lock = threading.Lock()
+        self._hub: TelemetryHub[Snapshot] = snapshot_hub(
+            camera_hz=config.camera_hz, jpeg_quality=config.jpeg_quality
+        )
+        self._settings = config.wire_settings()
+        self.class_names: tuple[str, ...] = ()
+        self.targets: list[TargetInfo] = []
+        self._demo = False
+        self.model: str | None = None
+        self._health: Health | None = None
+        self._pose: Any = None
+        self._released: dict[str, set[str]] = {}
+        self._pending: dict[int, tuple[asyncio.AbstractEventLoop, asyncio.Future[Any]]] = {}
+        self._ids = itertools.count(1)
+        self._reader: threading.Thread | None = None
+        self._dead: str | None = None
+        self._stopping = False
+        self._started_at = time.monotonic()
+        self.tick_listeners: list[Callable[[Snapshot], None]] = []
+        self.control_listeners: list[Callable[[AnyControl], None]] = []
+        self.viser_url: str | None = None
+        self.viser_port: int | None = None
+        self.viser_upstream: str | None = None
+        self._views: list[Any] = []
+        self._model_lock: asyncio.Lock | None = None
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def add_view(self, view: Any) -> None:
+        self._views.append(view)
+
+    def forearm_pose(self) -> Any:
+        """The simulated forearm's pose as last reported (None before a reach)."""
+        return self._pose
+
+    def start(self, timeout: float = START_TIMEOUT_S) -> None:
+        self._proc.start()
+        self._child_conn.close()  # the child's end lives in the child now
+        if not self._conn.poll(timeout):
+            self._proc.terminate()
+            raise RuntimeError(f"the control-loop process did not start within {timeout} s")
+        kind, info = self._conn.recv()
+        if kind == "failed":
+            self._proc.join(10)
+            raise UserError(f"the control loop could not start: {info}")
+        self.class_names = tuple(info["class_names"])
+        self.targets = [TargetInfo.model_validate(t) for t in info["targets"]]
+        self._settings = Settings.model_validate(info["settings"])
+        self._demo = bool(info["demo"])
+        self.model = info["model"]
+        self._reader = threading.Thread(target=self._read, name="loop-reader", daemon=True)
+        self._reader.start()
+        for v in self._views:
+            v.start()
+            upstream = getattr(v, "url", None)
+            if upstream is not None:
+                from server.console import VISER_PATH
+
+                self.viser_upstream = upstream.rstrip("/")
+                self.viser_url = VISER_PATH
+        log.info("control loop running in process %s", self._proc.pid)
+
+    def stop(self) -> None:
+        self._stopping = True
+        for v in reversed(self._views):
+            try:
+                v.stop()
+            except Exception:
+                log.exception("stopping %r failed", v)
+        if self._proc.is_alive():
+            with contextlib.suppress(OSError, ValueError):
+                self._send(("stop",))
+            self._proc.join(15)
+        if self._proc.is_alive():
+            log.warning("the control-loop process did not stop; terminating it")
+            self._proc.terminate()
+            self._proc.join(5)
+        self._conn.close()
+
+    @property
+    def loop_pid(self) -> int | None:
+        return self._proc.pid
+
+    # -- from the loop process -------------------------------------------------------------
+    def _read(self) -> None:
+        while True:
+            try:
+                msg = self._conn.recv()
+            except (EOFError, OSError):
+                self._proc.join(1.0)
+                self._dead = f"control-loop process exited (code {self._proc.exitcode})"
+                if not self._stopping:
+                    log.error("%s", self._dead)
+                for loop, fut in list(self._pending.values()):
+                    loop.call_soon_threadsafe(_fail, fut, self._dead)
+                return
+            kind = msg[0]
+            if kind == "tick":
+                _, snap, pose, health, released = msg
+                self._pose = pose
+                if health is not None:
+                    self._health = health
+                if released:
+                    with self._lock:
+                        for src, keys in released.items():
+                            self._released.setdefault(src, set()).update(keys)
+                self._hub.publish(snap)
+                for listener in self.tick_listeners:
+                    try:
+                        listener(snap)
+                    except Exception:
+                        log.exception("tick listener %r failed", listener)
+            elif kind == "settings":
+                _, req, got, err = msg
+                entry = self._pending.pop(req, None)
+                if entry is not None:
+                    loop, fut = entry
+                    loop.call_soon_threadsafe(_resolve, fut, got, err)
+
+    def _send(self, msg: tuple[Any, ...]) -> None:
+        with self._send_lock:
+            self._conn.send(msg)
+
+    # -- ConsoleBackend --------------------------------------------------------------------
+    @property
+    def hub(self) -> TelemetryHub[Snapshot]:
+        return self._hub
+
+    def hello(self) -> HelloMessage:
+        return HelloMessage(
+            type="hello",
+            protocol_version=PROTOCOL_VERSION,
+            class_names=list(self.class_names),
+            targets=self.targets,
+            settings=self._settings,
+            rate_hz=self.config.rate_hz,
+            viser_url=self.viser_url,
+            viser_port=self.viser_port,
+            camera=True,
+        )
+
+    def get_settings(self) -> Settings:
+        return self._settings
+
+    async def update_settings(self, update: SettingsUpdate) -> Settings:
+        if self._model_lock is None:
+            self._model_lock = asyncio.Lock()
+        async with self._model_lock:
+            Settings.model_validate(
+                {**self._settings.model_dump(), **update.model_dump(exclude_none=True)}
+            )
+            if self._dead is not None:
+                raise UserError(f"settings cannot change: {self._dead}")
+            loop = asyncio.get_running_loop()
+            fut: asyncio.Future[Any] = loop.create_future()
+            req = next(self._ids)
+            self._pending[req] = (loop, fut)
+            self._send(("settings", req, update))
+            try:
+                got = await asyncio.wait_for(fut, START_TIMEOUT_S)
+            finally:
+                self._pending.pop(req, None)
+            self._settings = Settings.model_validate(got)
+            return self._settings
+
+    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+        for listener in self.control_listeners:
+            try:
+                listener(msg)
+            except Exception:
+                log.exception("control listener %r failed", listener)
+        err: str | None = None
+        if isinstance(msg, SelectTarget | ScriptedRun | StopRun):
+            from server.console import demo_request_error
+
+            if not self._demo:
+                err = "reaches are simulated; start the console with --devices sim"
+            else:
+                err = demo_request_error(msg, len(self.targets))
+        if err is None and self._dead is not None:
+            err = self._dead
+        if err is None:
+            try:
+                self._send(("control", msg, source))
+            except (OSError, ValueError) as e:
+                err = f"the control loop is not reachable: {e}"
+        released: list[Key] = []
+        if source:
+            with self._lock:
+                got = self._released.pop(source, None)
+            released = sorted(got) if got else []  # type: ignore[arg-type]
+        if isinstance(msg, KeyDown | KeyUp) and err is not None:
+            log.warning("%s of %s not delivered: %s", msg.type, msg.key, err)
+        return ControlAck(
+            type="ack", ok=err is None, for_type=msg.type, error=err, released=released
+        )
+
+    def health(self) -> Health:
+        h = self._health
+        uptime = time.monotonic() - self._started_at
+        clients = {
+            "telemetry_clients": self._hub.telemetry_clients,
+            "camera_clients": self._hub.camera_clients,
+            "uptime_s": uptime,
+        }
+        if h is None:
+            return Health(
+                status="starting" if self._dead is None else "degraded",
+                protocol_version=PROTOCOL_VERSION,
+                uptime_s=uptime,
+                loop_rate_hz=0.0,
+                target_rate_hz=self.config.rate_hz,
+                ticks=0,
+                overruns=0,
+                devices_healthy=False,
+                faults=[] if self._dead is None else [self._dead],
+                devices=self.config.devices,
+                model=self.model,
+                telemetry_clients=self._hub.telemetry_clients,
+                camera_clients=self._hub.camera_clients,
+            )
+        if self._dead is not None:
+            return h.model_copy(
+                update={**clients, "status": "degraded", "faults": [*h.faults, self._dead]}
+            )
+        return h.model_copy(update=clients)
+
+
+def _resolve(fut: asyncio.Future[Any], got: Any, err: str | None) -> None:
+    if fut.done():
+        return
+    if err is not None:
+        fut.set_exception(UserError(err))
+    else:
+        fut.set_result(got)
+
+
+def _fail(fut: asyncio.Future[Any], why: str | None) -> None:
+    if not fut.done():
+        fut.set_exception(UserError(why or "the control loop stopped"))
+
+
+def build_loop_process(config: ConsoleConfig, *, require_model: bool = True) -> LoopProcess:
+    """A :class:`LoopProcess` for ``config`` with the 3-D view (in this process) when
+    ``config.viser``; the loop process starts with :meth:`LoopProcess.start`."""
+    lp = LoopProcess(config, require_model=require_model)
+    if config.viser:
+        from server.viser_view import Pose, ViserView
+
+        pose: Callable[[], Pose | None] | None = None
+        if config.devices == "sim":
+            from hardware.sim_arm import rest_pose
+
+            rest_pos, rest_fwd = rest_pose()
+
+            def pose() -> Pose | None:
+                got = lp.forearm_pose()
+                return got if got is not None else (rest_pos, rest_fwd, 0.0)
+
+        lp.add_view(
+            ViserView(
+                lp.hub,
+                host="127.0.0.1",  # never exposed: clients go through /viser/
+                port=config.viser_port,
+                rate_hz=config.viser_hz,
+                permutation=tuple(config.sim.permutation),
+                undefined=config.sim.undefined,
+                pose=pose,
+            )
+        )
+    return lp

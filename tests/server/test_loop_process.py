@@ -1,0 +1,125 @@
+"""The control loop in its own process (simulated arm, no model), behind the real app:
+telemetry flows, keys and the per-connection deadman work, settings change in the loop
+process, health comes from it, and stopping ends the process."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from websockets.asyncio.client import connect
+
+from server.app import ServerThread, create_app
+from server.loop_process import LoopProcess, build_loop_process
+from server.protocol import ControlAck, TelemetryMessage
+from server.settings import load_config
+from tests.server.auth.helpers import bearer, login_token, make_auth
+
+
+@pytest.fixture
+def served(tmp_path: Any) -> Iterator[Any]:
+    config = load_config(
+        None,
+        {"devices": "sim", "viser": False, "rate_hz": 30.0, "port": 0, "checkpoints": tmp_path},
+    )
+    lp = build_loop_process(config, require_model=False)
+    auth = make_auth(tmp_path / "db")
+    server = ServerThread(create_app(lp, auth=auth), host="127.0.0.1", port=0)
+    lp.start()
+    server.start()
+
+    class S:
+        pass
+
+    s: Any = S()
+    s.lp, s.server, s.auth = lp, server, auth
+    s.url = server.url
+    s.ws = server.url.replace("http://", "ws://")
+    s.headers = bearer(login_token(auth, "op"))
+    yield s
+    server.stop()
+    lp.stop()
+    auth.close()
+
+
+async def _tick(tel: Any) -> TelemetryMessage:
+    while True:
+        m = json.loads(await tel.recv())
+        if m["type"] == "telemetry":
+            return TelemetryMessage.model_validate(m)
+
+
+def test_the_loop_runs_in_another_process_and_answers_through_the_app(served: Any) -> None:
+    lp: LoopProcess = served.lp
+    assert lp.loop_pid is not None and lp.loop_pid != os.getpid()
+
+    async def main() -> None:
+        async with (
+            connect(f"{served.ws}/ws/telemetry", additional_headers=served.headers) as tel,
+            connect(f"{served.ws}/ws/control", additional_headers=served.headers) as ctl,
+        ):
+            hello = json.loads(await tel.recv())
+            assert hello["type"] == "hello" and hello["targets"]
+            first = await _tick(tel)
+            await ctl.send(json.dumps({"type": "keydown", "key": "right"}))
+            assert ControlAck.model_validate_json(await ctl.recv()).ok
+            m = first
+            while m.wrist.commanded_deg <= first.wrist.commanded_deg + 5:
+                m = await _tick(tel)  # turning while held
+            # Silent now: the deadman in the loop process releases →, and says so.
+            seen: list[float] = []
+            while len(seen) < 6 or len(set(seen[-5:])) != 1:
+                seen.append((await _tick(tel)).wrist.commanded_deg)
+            await ctl.send(json.dumps({"type": "heartbeat"}))
+            ack = ControlAck.model_validate_json(await ctl.recv())
+            assert ack.released == ["right"]
+            await ctl.send(json.dumps({"type": "select_target", "target": 99}))
+            assert not ControlAck.model_validate_json(await ctl.recv()).ok
+
+    asyncio.run(main())
+    import httpx
+
+    with httpx.Client(headers=served.headers, timeout=30) as http:
+        r = http.put(f"{served.url}/api/settings", json={"threshold": 0.7, "dwell_frames": 2})
+        assert r.status_code == 200 and r.json()["threshold"] == 0.7
+        assert http.get(f"{served.url}/api/settings").json()["dwell_frames"] == 2
+        assert http.put(f"{served.url}/api/settings", json={"model": "bgru"}).status_code == 409
+        h = http.get(f"{served.url}/api/health").json()
+        assert h["ticks"] > 0 and h["devices"] == "sim" and h["telemetry_clients"] == 0
+
+
+def test_stop_ends_the_loop_process(tmp_path: Any) -> None:
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = LoopProcess(config, require_model=False)
+    lp.start()
+    proc = lp._proc
+    assert proc.is_alive()
+    lp.stop()
+    assert not proc.is_alive() and proc.exitcode == 0
+
+
+def test_a_dead_loop_process_shows_in_health_and_refuses_input(tmp_path: Any) -> None:
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = LoopProcess(config, require_model=False)
+    lp.start()
+    try:
+        lp._proc.kill()
+        assert lp._reader is not None
+        lp._reader.join(30)  # the reader ends when the pipe closes
+        h = lp.health()
+        assert h.status == "degraded"
+        assert any("control-loop process exited" in f for f in h.faults)
+        from server.protocol import KeyDown
+
+        ack = lp.control(KeyDown(type="keydown", key="left"), source="x/1")
+        assert not ack.ok and ack.error is not None and "exited" in ack.error
+    finally:
+        lp.stop()
