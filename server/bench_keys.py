@@ -3,11 +3,13 @@
 The console runs on the simulated arm (shipped recognizer when installed) in manual mode
 behind a real uvicorn on 127.0.0.1 and serves the built web client (``web/dist``). A
 headless Chromium (Playwright) opens the console page logged in as an operator; each
-trial presses → or ← (alternately) and measures, on this process's monotonic clock, the
+trial presses → or ← (alternately) and measures, on the machine's monotonic clock, the
 time from the moment the key press is handed to the browser to the first servo command
-that turns the wrist (the servo bus's ``apply`` is wrapped to stamp it). The path is the
-whole one an operator's key takes: browser event → page → control worker → WebSocket →
-server → loop queue → next tick → servo bus.
+that turns the wrist: the tick whose command changed, at the moment its "send" section
+began (tick start + read + infer + control times). The control loop runs in its own
+process as in the product (``--in-process``: a thread of the web process). The path is
+the whole one an operator's key takes: browser event → page → control worker →
+WebSocket → server → loop process → next tick → servo bus.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ def run_keys_bench(
     checkpoints: Path | None = None,
     model: ModelName = "bmlp",
     chromium: Path = CHROMIUM,
+    in_process: bool = False,
 ) -> dict[str, Any]:
     from server.app import ServerThread, create_app
     from server.auth import Auth
@@ -64,23 +67,28 @@ def run_keys_bench(
     if checkpoints is not None:
         overrides["checkpoints"] = checkpoints
     config = load_config(None, overrides)
-    console = build_console(config, require_model=False)
-    bus = console.loop.bus
-    applied = bus.apply
+    console: Any
+    if in_process:
+        console = build_console(config, require_model=False)
+    else:
+        from server.loop_process import build_loop_process
+
+        console = build_loop_process(config, require_model=False)
     moved = threading.Event()
-    state: dict[str, Any] = {"last": None, "armed": False, "at": 0.0}
+    state: dict[str, Any] = {"last": None, "armed": False, "at": 0.0, "t0": 0.0}
 
-    def stamped(cmd: Any) -> Any:
-        now = time.monotonic()
+    def on_tick(snap: Any) -> None:
+        tick = snap.tick
+        deg = tick.command.wrist_deg
         last = state["last"]
-        if state["armed"] and last is not None and cmd.wrist_deg != last:
+        if state["armed"] and last is not None and deg != last and tick.t >= state["t0"] - 0.1:
+            ms = sum(tick.timings_ms.get(k, 0.0) for k in ("read", "infer", "control"))
             state["armed"] = False
-            state["at"] = now
+            state["at"] = tick.t + ms / 1e3
             moved.set()
-        state["last"] = cmd.wrist_deg
-        return applied(cmd)
+        state["last"] = deg
 
-    bus.apply = stamped  # type: ignore[method-assign]
+    console.tick_listeners.append(on_tick)
     tmp = tempfile.TemporaryDirectory(prefix="grasp-bench-")
     auth = Auth.open(sqlite_url(Path(tmp.name) / "bench.db"))
     password = secrets.token_urlsafe(16)
@@ -107,8 +115,9 @@ def run_keys_bench(
             for i in range(trials):
                 key = "ArrowRight" if i % 2 == 0 else "ArrowLeft"
                 moved.clear()
-                state["armed"] = True
                 t0 = time.monotonic()
+                state["t0"] = t0
+                state["armed"] = True
                 page.keyboard.down(key)
                 if not moved.wait(5.0):
                     raise RuntimeError(f"trial {i}: no servo command within 5 s of {key}")
@@ -126,7 +135,8 @@ def run_keys_bench(
     return {
         "trials": trials,
         "target_rate_hz": rate_hz,
-        "recognizer": None if console.recognizer is None else console.recognizer.model_name,
+        "recognizer": console.health().model,
+        "loop": "thread of the web process" if in_process else "own process",
         "latency_ms": [float(x) for x in ms],
         "p50_ms": float(np.percentile(ms, 50)),
         "p95_ms": float(np.percentile(ms, 95)),
@@ -138,6 +148,6 @@ def format_report(r: dict[str, Any]) -> str:
     rec = r["recognizer"] or "none (loop without inference)"
     return (
         f"keydown → servo command: {r['trials']} key presses in headless Chromium, loop "
-        f"{r['target_rate_hz']:g} Hz, recognizer {rec}\n"
+        f"({r['loop']}) {r['target_rate_hz']:g} Hz, recognizer {rec}\n"
         f"p50 {r['p50_ms']:.1f} ms, p95 {r['p95_ms']:.1f} ms, max {r['max_ms']:.1f} ms"
     )

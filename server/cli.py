@@ -287,7 +287,11 @@ def cmd_bench_keys(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise UserError("--trials must be at least 1, e.g. --trials 20")
     report = run_keys_bench(
-        trials=args.trials, rate_hz=args.rate_hz, checkpoints=args.checkpoints, model=args.model
+        trials=args.trials,
+        rate_hz=args.rate_hz,
+        checkpoints=args.checkpoints,
+        model=args.model,
+        in_process=args.in_process,
     )
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
@@ -427,6 +431,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         ),
     )
     p.add_argument("--trials", type=int, default=20, help="key presses")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        dest="in_process",
+        help="run the loop as a thread of the web process, for comparison",
+    )
     p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
     p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
