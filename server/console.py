@@ -445,9 +445,12 @@ class Console:
             log.info("settings: %s", new.model_dump())
             return new
 
-    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+    def control(
+        self, msg: AnyControl, *, source: str | None = "", at: float | None = None
+    ) -> ControlAck:
         """``source`` names the connection (held keys and heartbeats are tracked per
-        connection); ``None`` with ``release_all`` releases the keys of every one."""
+        connection); ``None`` with ``release_all`` releases the keys of every one. ``at``:
+        when the message arrived (monotonic clock), if earlier than now."""
         err: str | None = None
         for listener in self.control_listeners:
             try:
@@ -456,12 +459,15 @@ class Console:
                 log.exception("control listener %r failed", listener)
         if isinstance(msg, KeyDown | KeyUp):
             self.loop.submit(
-                InputEvent(kind=msg.type, key=msg.key, t=self._clock(), source=source or "")
+                InputEvent(kind=msg.type, key=msg.key, t=self._clock(), source=source or ""),
+                at=at,
             )
         elif msg.type == "heartbeat":
-            self.loop.submit(InputEvent(kind="heartbeat", t=self._clock(), source=source or ""))
+            self.loop.submit(
+                InputEvent(kind="heartbeat", t=self._clock(), source=source or ""), at=at
+            )
         elif msg.type == "release_all":
-            self.loop.submit(InputEvent(kind="release_all", t=self._clock(), source=source))
+            self.loop.submit(InputEvent(kind="release_all", t=self._clock(), source=source), at=at)
         elif isinstance(msg, SelectTarget | ScriptedRun | StopRun):
             if self.director is None:
                 err = "reaches are simulated; start the console with --devices sim"

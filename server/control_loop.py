@@ -155,11 +155,16 @@ class ControlLoop:
         self._recognizer_errors = 0
         self._last_tick: Tick | None = None
         self._started = threading.Event()
+        #: Called on the loop thread at the start of each control section, before queued
+        #: inputs are applied: a source of inputs that the loop reads itself (the loop
+        #: process's input pipe), so no other thread has to wake up to submit them.
+        self.poll_inputs: Callable[[], None] | None = None
 
     # -- thread-safe inputs ------------------------------------------------------------
-    def submit(self, event: InputEvent) -> None:
-        """Queue an operator input; stamped with the loop clock on arrival."""
-        self._events.put((event, self.clock()))
+    def submit(self, event: InputEvent, *, at: float | None = None) -> None:
+        """Queue an operator input; stamped with the loop clock on arrival, or with ``at``
+        (the same clock) when it arrived earlier elsewhere (the web process)."""
+        self._events.put((event, self.clock() if at is None else min(at, self.clock())))
 
     def request_reset(self) -> None:
         """Reset the recognizer before the next frame (start of a reach)."""
@@ -219,6 +224,11 @@ class ControlLoop:
                     self._last_estimate = estimate
 
         with timer.section("control"):
+            if self.poll_inputs is not None:
+                try:
+                    self.poll_inputs()
+                except Exception as e:
+                    faults.append(f"input: {e}")
             while True:
                 try:
                     ev, t_ev = self._events.get_nowait()

@@ -14,9 +14,11 @@ Design:
   tick is handed to a one-slot mailbox that a sender thread ships to the web process:
   the loop never blocks on the pipe; when the web process reads slowly, older ticks are
   dropped (telemetry is newest-wins anyway) while released keys are merged, not lost.
-  A command thread applies what the web process sends: operator input (stamped with the
-  loop process's clock on arrival, so the deadman measures what actually reached the
-  loop), settings changes (answered), stop.
+  Operator input comes on its own pipe that the loop thread reads itself at the start
+  of each control section (no other thread has to wake up and take the GIL first);
+  each event keeps the time it reached the web process (the machine's monotonic clock,
+  which both processes share), so the deadman measures from when the client spoke. A
+  command thread applies settings changes (answered) and stop.
 * the **web process** uses :class:`LoopProcess` as the app's backend: it owns the
   telemetry hub, the study recorder's listeners and the 3-D view, answers ``hello``,
   ``get_settings`` and ``health`` from what the loop process reported, validates demo
@@ -123,7 +125,9 @@ def _raise_priority(nice: int) -> None:
         log.info("control loop runs at niceness %+d", nice)
 
 
-def _loop_main(config: ConsoleConfig, require_model: bool, conn: Connection) -> None:
+def _loop_main(
+    config: ConsoleConfig, require_model: bool, conn: Connection, inputs: Connection
+) -> None:
     """Entry point of the loop process."""
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)-7s %(name)s: %(message)s"
@@ -167,7 +171,13 @@ def _loop_main(config: ConsoleConfig, require_model: bool, conn: Connection) -> 
             except (OSError, EOFError, ValueError):
                 return
 
+    def poll_inputs() -> None:  # the loop thread, before each control section
+        while inputs.poll(0):
+            _, msg, source, at = inputs.recv()
+            console.control(msg, source=source, at=at)
+
     console.tick_listeners.append(on_tick)
+    console.loop.poll_inputs = poll_inputs
     try:
         console.start()
     except BaseException as e:
@@ -193,9 +203,7 @@ def _loop_main(config: ConsoleConfig, require_model: bool, conn: Connection) -> 
             except (EOFError, OSError):
                 break  # the web process is gone: stop
             kind = msg[0]
-            if kind == "control":
-                console.control(msg[1], source=msg[2])
-            elif kind == "settings":
+            if kind == "settings":
                 _, req, update = msg
                 try:
                     got = asyncio.run(console.update_settings(update))
@@ -223,13 +231,17 @@ class LoopProcess:
         self._require_model = require_model
         self._ctx = mp.get_context("spawn")
         self._conn, child = self._ctx.Pipe(duplex=True)
+        # Operator input on its own pipe, read by the loop thread itself at each tick.
+        child_inputs, self._inputs = self._ctx.Pipe(duplex=False)
         self._proc = self._ctx.Process(
             target=_loop_main,
-            args=(config, require_model, child),
+            args=(config, require_model, child, child_inputs),
             name="grasp-control-loop",
             daemon=True,
         )
         self._child_conn = child
+        self._child_inputs = child_inputs
+        self._inputs_lock = threading.Lock()
         self._send_lock = threading.Lock()
         self._lock = threading.Lock()
         self._hub: TelemetryHub[Snapshot] = snapshot_hub(
@@ -267,7 +279,8 @@ class LoopProcess:
 
     def start(self, timeout: float = START_TIMEOUT_S) -> None:
         self._proc.start()
-        self._child_conn.close()  # the child's end lives in the child now
+        self._child_conn.close()  # the child's ends live in the child now
+        self._child_inputs.close()
         if not self._conn.poll(timeout):
             self._proc.terminate()
             raise RuntimeError(f"the control-loop process did not start within {timeout} s")
@@ -308,6 +321,7 @@ class LoopProcess:
             self._proc.terminate()
             self._proc.join(5)
         self._conn.close()
+        self._inputs.close()
 
     @property
     def loop_pid(self) -> int | None:
@@ -413,7 +427,8 @@ class LoopProcess:
             err = self._dead
         if err is None:
             try:
-                self._send(("control", msg, source))
+                with self._inputs_lock:
+                    self._inputs.send(("control", msg, source, time.monotonic()))
             except (OSError, ValueError) as e:
                 err = f"the control loop is not reachable: {e}"
         released: list[Key] = []
