@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import socket
 import threading
 from collections.abc import AsyncIterator
@@ -17,10 +18,13 @@ from pathlib import Path
 from typing import Protocol
 
 import uvicorn
-from fastapi import FastAPI
-from fastapi.responses import HTMLResponse
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
+from server.auth.deps import CurrentUser
 from server.auth.lease import LeaseState
 from server.auth.service import Auth
 from server.auth.web import install_one_time_login
@@ -56,8 +60,9 @@ class ConsoleBackend(Protocol):
 
     def health(self) -> Health: ...
 
-    def control(self, msg: AnyControl) -> ControlAck:
-        """Forward one operator message to the loop; cheap, never blocks."""
+    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+        """Forward one operator message to the loop; cheap, never blocks. ``source``
+        names the control connection it came from (``None``: every connection)."""
         ...
 
 
@@ -67,13 +72,55 @@ _NO_CLIENT = """<!doctype html><html><head><meta charset="utf-8"><title>Grasp Co
 then reload. The API is documented at <a href="/docs">/docs</a>.</p></body></html>"""
 
 
+def _json_safe(v: object) -> object:
+    """``v`` as JSON: non-finite floats and other objects become their text."""
+    if isinstance(v, bool | int | str) or v is None:
+        return v
+    if isinstance(v, float):
+        return v if math.isfinite(v) else str(v)
+    if isinstance(v, list | tuple):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _json_safe(x) for k, x in v.items()}
+    return str(v)
+
+
+async def _validation_error(request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422 reply, made safe to serialise: the offending input is not echoed
+    (it may be NaN, 1e400 or megabytes long), context values are text."""
+    assert isinstance(exc, RequestValidationError)
+    detail = [
+        {
+            "type": e.get("type"),
+            "loc": _json_safe(e.get("loc", ())),
+            "msg": str(e.get("msg", "invalid")),
+            **({"ctx": _json_safe(e["ctx"])} if "ctx" in e else {}),
+        }
+        for e in exc.errors()
+    ]
+    return JSONResponse(status_code=422, content={"detail": detail})
+
+
+def _install_api_docs(app: FastAPI) -> None:
+    """``/openapi.json`` and ``/docs`` for logged-in users only: the API's shape is not
+    for anyone who can reach the port."""
+
+    @app.get("/openapi.json", include_in_schema=False)
+    def openapi(user: CurrentUser) -> JSONResponse:
+        return JSONResponse(app.openapi())
+
+    @app.get("/docs", include_in_schema=False)
+    def docs(user: CurrentUser) -> HTMLResponse:
+        return get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} API")
+
+
 def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = None) -> FastAPI:
     """The console's FastAPI app. Serves ``web_dist`` at ``/`` when it holds a build.
 
     Every API route and WebSocket needs a logged-in user of ``auth`` (docs/security.md);
     the static pages and the login endpoint do not."""
     from server.routes import auth as auth_routes
-    from server.routes import camera, control, health, settings, study, telemetry
+    from server.routes import camera, control, health, settings, study, telemetry, viser_proxy
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -82,6 +129,9 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
             yield
         finally:
             backend.hub.detach()
+            viser_http = getattr(app.state, "viser_http", None)
+            if viser_http is not None:
+                await viser_http.aclose()
 
     app = FastAPI(
         title="Grasp Console",
@@ -90,19 +140,23 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
         "control. Telemetry on /ws/telemetry, operator input on /ws/control, camera JPEGs "
         "on /ws/camera; see docs/protocol.md.",
         lifespan=lifespan,
+        docs_url=None,  # served below, behind the login
+        openapi_url=None,
     )
     app.state.console = backend
     app.state.auth = auth
 
     def release_keys_on_lease_change(action: str, by: str, state: LeaseState) -> None:
         # A new holder starts from rest: nothing the previous one held stays pressed.
-        backend.control(ReleaseAll(type="release_all"))
+        backend.control(ReleaseAll(type="release_all"), source=None)
 
     auth.lease.add_listener(release_keys_on_lease_change)
+    app.add_exception_handler(RequestValidationError, _validation_error)
     install_one_time_login(app, auth)
-    routers = (health, settings, telemetry, control, camera, auth_routes, study)
+    routers = (health, settings, telemetry, control, camera, auth_routes, study, viser_proxy)
     for r in routers:
         app.include_router(r.router)
+    _install_api_docs(app)
     if web_dist is not None and (Path(web_dist) / "index.html").is_file():
         app.mount("/", StaticFiles(directory=Path(web_dist), html=True), name="web")
     else:

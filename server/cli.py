@@ -1,4 +1,4 @@
-"""``grasp serve``, ``grasp demo`` and ``grasp bench console``."""
+"""``grasp serve``, ``grasp demo`` and the ``grasp bench`` console, load and autonomy runs."""
 
 from __future__ import annotations
 
@@ -32,7 +32,7 @@ def _add_console_flags(p: argparse.ArgumentParser, *, devices: bool) -> None:
         type=int,
         dest="viser_port",
         default=argparse.SUPPRESS,
-        help="3-D view port (8080)",
+        help="private loopback port of the 3-D view (8080); clients load it at /viser/",
     )
     p.add_argument("--no-viser", action="store_true", help="do not run the 3-D view")
     if devices:
@@ -131,7 +131,12 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
             config.database_url,
         )
     try:
-        console = build_console(config)
+        if config.loop_process:
+            from server.loop_process import build_loop_process
+
+            console: Any = build_loop_process(config)
+        else:
+            console = build_console(config)
     except BaseException:
         auth.close()
         raise
@@ -184,7 +189,8 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
             ttl = int(auth.one_time.ttl_s)
             print(f"log in:   {url}/?token={token}", flush=True)
             print(f"          (one-time link for the local demo user, valid {ttl} s)", flush=True)
-        print(f"3-D view: {console.viser_url or 'off'}", flush=True)
+        view = console.viser_url
+        print(f"3-D view: {url + view if view else 'off'}", flush=True)
         if banner:
             print(
                 "pick a target with the number keys or start a scripted run; "
@@ -238,6 +244,60 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
     else:
         print(format_report(report))
+    return 0
+
+
+def cmd_bench_load(args: argparse.Namespace) -> int:
+    from server.bench_load import format_report, run_load_bench
+
+    if args.seconds <= 0:
+        raise UserError("--seconds must be positive, e.g. --seconds 15")
+    if args.flooders < 0 or args.observers < 0 or args.trials < 1:
+        raise UserError("--flooders/--observers must be >= 0 and --trials >= 1")
+    report = run_load_bench(
+        seconds=args.seconds,
+        flooders=args.flooders,
+        observers=args.observers,
+        trials=args.trials,
+        rate_hz=args.rate_hz,
+        checkpoints=args.checkpoints,
+        model=args.model,
+        in_process=args.in_process,
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
+def cmd_bench_autonomy(args: argparse.Namespace) -> int:
+    from server.bench_autonomy import format_report, run_autonomy_bench
+
+    if args.reaches < 1:
+        raise UserError("--reaches must be at least 1, e.g. --reaches 12")
+    report = run_autonomy_bench(
+        reaches=args.reaches,
+        seed=args.seed,
+        threshold=args.threshold,
+        image_size=args.image_size,
+        checkpoints=args.checkpoints,
+        model=args.model,
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
+    return 0
+
+
+def cmd_bench_keys(args: argparse.Namespace) -> int:
+    from server.bench_keys import format_report, run_keys_bench
+
+    if args.trials < 1:
+        raise UserError("--trials must be at least 1, e.g. --trials 20")
+    report = run_keys_bench(
+        trials=args.trials,
+        rate_hz=args.rate_hz,
+        checkpoints=args.checkpoints,
+        model=args.model,
+        in_process=args.in_process,
+    )
+    print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
 
 
@@ -304,6 +364,88 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_console)
+
+    p = bsub.add_parser(
+        "load",
+        help="loop rate and deadman stop time under a login flood and observers",
+        formatter_class=fmt,
+        description=(
+            "Run the console on the simulated arm while another process floods it with\n"
+            "failed logins and reads telemetry on many WebSockets; report the loop rate,\n"
+            "overruns and the deadman stop time (a control client holding an arrow goes\n"
+            "silent: time until the wrist stops).\n\n"
+            "examples:\n"
+            "  grasp bench load\n"
+            "  grasp bench load --flooders 16 --observers 20 --seconds 20 --json\n"
+            "  grasp bench load --flooders 0 --observers 0     # the unloaded baseline\n"
+            "  grasp bench load --in-process                   # loop in the web process\n"
+        ),
+    )
+    p.add_argument("--seconds", type=float, default=15.0, help="measuring time")
+    p.add_argument("--flooders", type=int, default=16, help="failed-login clients")
+    p.add_argument("--observers", type=int, default=20, help="telemetry WebSocket clients")
+    p.add_argument("--trials", type=int, default=5, help="deadman stop measurements")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        dest="in_process",
+        help="run the loop as a thread of the web process (the old layout) for comparison",
+    )
+    p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
+    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_bench_load)
+
+    p = bsub.add_parser(
+        "autonomy",
+        help="wrong turns and time to the correct turn with hysteresis / dwell settings",
+        formatter_class=fmt,
+        description=(
+            "Run the same scripted run of simulated reaches (shipped recognizer, real loop\n"
+            "and wrist control unit, simulated clock, no operator input) with the paper's\n"
+            "rule and with hysteresis and dwell, and report wrong turns, reaches ending\n"
+            "on a wrong angle, time to the correct turn and active/holding flicker.\n\n"
+            "examples:\n"
+            "  grasp bench autonomy\n"
+            "  grasp bench autonomy --reaches 24 --seed 1 --json\n"
+        ),
+    )
+    p.add_argument("--reaches", type=int, default=12, help="reaches in the scripted run")
+    p.add_argument("--seed", type=int, default=0, help="seed of targets and trajectories")
+    p.add_argument("--threshold", type=float, default=0.5, help="θ")
+    p.add_argument("--image-size", type=int, dest="image_size", default=224, help="render px")
+    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_bench_autonomy)
+
+    p = bsub.add_parser(
+        "keys",
+        help="keydown in a real browser → servo command latency",
+        formatter_class=fmt,
+        description=(
+            "Run the console (simulated arm, manual mode) with the built web client and\n"
+            "press arrow keys in headless Chromium; report the time from each key press\n"
+            "to the servo command that turns the wrist (p50/p95/max). Needs web/dist\n"
+            "(make web), playwright and /usr/bin/chromium.\n\n"
+            "examples:\n"
+            "  grasp bench keys\n"
+            "  grasp bench keys --trials 40 --json\n"
+        ),
+    )
+    p.add_argument("--trials", type=int, default=20, help="key presses")
+    p.add_argument(
+        "--in-process",
+        action="store_true",
+        dest="in_process",
+        help="run the loop as a thread of the web process, for comparison",
+    )
+    p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
+    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_bench_keys)
 
 
 def _bench_parser(

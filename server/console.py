@@ -36,6 +36,7 @@ from server.protocol import (
     ControlAck,
     Health,
     HelloMessage,
+    Key,
     KeyDown,
     KeyUp,
     ModelName,
@@ -55,6 +56,9 @@ from server.wrist_control import InputEvent, WristConfig, WristControlUnit
 log = logging.getLogger(__name__)
 
 RecognizerLoader = Callable[[ModelName], Recognizer]
+
+#: Where clients load the 3-D view: proxied by the web server (the same origin).
+VISER_PATH = "/viser/"
 
 
 def default_targets() -> list[TargetInfo]:
@@ -94,6 +98,26 @@ class _Request:
     targets: tuple[int, ...]  # empty: stop
 
 
+def demo_request_error(msg: SelectTarget | ScriptedRun | StopRun, n_targets: int) -> str | None:
+    """Why a demo request cannot be carried out with ``n_targets`` objects (None: it can)."""
+
+    def check(target: int) -> str | None:
+        if not 0 <= target < n_targets:
+            return f"target {target} does not exist; pick 0..{n_targets - 1}"
+        return None
+
+    if isinstance(msg, SelectTarget):
+        return check(msg.target)
+    if isinstance(msg, ScriptedRun) and msg.targets is not None:
+        if not msg.targets:
+            return "scripted_run targets is empty; give at least one target or omit it"
+        for t in msg.targets:
+            err = check(t)
+            if err:
+                return err
+    return None
+
+
 class ReachDirector:
     """Turns ``select_target`` / ``scripted_run`` / ``stop_run`` into simulated reaches.
 
@@ -131,29 +155,18 @@ class ReachDirector:
         self._reach = NO_REACH
         self._traj: tuple[Any, float] | None = None
 
-    def _check(self, target: int) -> str | None:
-        if not 0 <= target < len(self.targets):
-            return f"target {target} does not exist; pick 0..{len(self.targets) - 1}"
-        return None
-
     def request(self, msg: SelectTarget | ScriptedRun | StopRun) -> str | None:
         """Queue a demo request; returns an error message when it is invalid."""
+        err = demo_request_error(msg, len(self.targets))
+        if err is not None:
+            return err
         if isinstance(msg, StopRun):
             self._requests.put(_Request(()))
             return None
         if isinstance(msg, SelectTarget):
-            err = self._check(msg.target)
-            if err:
-                return err
             self._requests.put(_Request((msg.target,)))
             return None
         if msg.targets is not None:
-            if not msg.targets:
-                return "scripted_run targets is empty; give at least one target or omit it"
-            for t in msg.targets:
-                err = self._check(t)
-                if err:
-                    return err
             plan = tuple(msg.targets)
         else:
             rng = np.random.default_rng(msg.seed)
@@ -276,6 +289,8 @@ class Console:
                 mode=config.mode,
                 grasp_angles={t.index: t.grasp_angle_deg for t in self.targets},
                 heartbeat_timeout_s=config.heartbeat_timeout_s,
+                hysteresis=config.hysteresis,
+                dwell_frames=config.dwell_frames,
             )
         )
         self._hub: TelemetryHub[Snapshot] = snapshot_hub(
@@ -302,20 +317,39 @@ class Console:
                 seed=config.seed,
             )
         self._tick_times: collections.deque[float] = collections.deque(maxlen=91)
+        # Keys the deadman released per connection, reported in that connection's next ack
+        # (or, with released_in_acks False, taken by take_released: server.loop_process).
+        self._released: dict[str, set[str]] = {}
+        self.released_in_acks = True
+        # (tick time, overruns so far, frame) of the last ~3 s: health's recent rates.
+        self._recent: collections.deque[tuple[float, int, tuple[str, int] | None]] = (
+            collections.deque(maxlen=max(2, int(3 * config.rate_hz) + 1))
+        )
         # In-process observers (the study recorder): called on the loop thread after
         # each tick / on the server thread for each control message; must not block.
         self.tick_listeners: list[Callable[[Snapshot], None]] = []
         self.control_listeners: list[Callable[[AnyControl], None]] = []
         self._estop = False  # set by an estop control message, cleared by rearm
-        self.viser_url: str | None = None
-        self.viser_port: int | None = None
+        self.viser_url: str | None = None  # what clients load: VISER_PATH when running
+        self.viser_port: int | None = None  # no separate port is exposed to clients
+        self.viser_upstream: str | None = None  # viser's own address, loopback only
         self._views: list[Any] = []
 
     # -- loop thread -------------------------------------------------------------------
     def _on_tick(self, tick: Tick) -> None:
+        expired = self.unit.take_expired()  # the unit belongs to this (the loop) thread
+        if expired:
+            with self._lock:
+                for e in expired:
+                    keys = self._released.setdefault(e.source, set())
+                    keys.update(k for k in e.keys if k in ("space", "left", "right"))
+                if len(self._released) > 1000:  # connections that never asked again
+                    self._released.clear()
         reach = self.director.poll() if self.director is not None else NO_REACH
         s = self._settings
         self._tick_times.append(tick.t)
+        frame = None if tick.frame is None else (tick.frame.source, tick.frame.index)
+        self._recent.append((tick.t, tick.overruns, frame))
         snap = Snapshot(
             tick=tick,
             class_names=self.class_names,
@@ -339,8 +373,12 @@ class Console:
     def start(self, timeout: float = 60.0) -> None:
         for v in self._views:
             v.start()
-            self.viser_url = getattr(v, "url", None) or self.viser_url
-            self.viser_port = getattr(v, "bound_port", None) or self.viser_port
+            upstream = getattr(v, "url", None)
+            if upstream is not None:
+                # Clients see the view only through the console's origin, behind its
+                # login (server/routes/viser_proxy.py); viser listens on loopback.
+                self.viser_upstream = upstream.rstrip("/")
+                self.viser_url = VISER_PATH
         self.loop.start()
         if not self.loop.wait_started(timeout):
             raise RuntimeError(f"control loop did not run its first cycle within {timeout} s")
@@ -402,6 +440,10 @@ class Console:
                     self.unit.set_mode(new.mode)
                 if new.suspend_s != cur.suspend_s:
                     self.unit.set_suspend_s(new.suspend_s)
+                if new.hysteresis != cur.hysteresis:
+                    self.unit.set_hysteresis(new.hysteresis)
+                if new.dwell_frames != cur.dwell_frames:
+                    self.unit.set_dwell_frames(new.dwell_frames)
                 if recognizer is not None:
                     self.recognizer = recognizer
                     self.loop.recognizer = recognizer
@@ -410,7 +452,12 @@ class Console:
             log.info("settings: %s", new.model_dump())
             return new
 
-    def control(self, msg: AnyControl) -> ControlAck:
+    def control(
+        self, msg: AnyControl, *, source: str | None = "", at: float | None = None
+    ) -> ControlAck:
+        """``source`` names the connection (held keys and heartbeats are tracked per
+        connection); ``None`` with ``release_all`` releases the keys of every one. ``at``:
+        when the message arrived (monotonic clock), if earlier than now."""
         err: str | None = None
         for listener in self.control_listeners:
             try:
@@ -420,12 +467,19 @@ class Console:
         if isinstance(msg, KeyDown) and self._estop:
             err = "emergency stop is on: re-arm before moving the arm"
         elif isinstance(msg, KeyDown | KeyUp):
-            self.loop.submit(InputEvent(kind=msg.type, key=msg.key, t=self._clock()))
-        elif msg.type in ("heartbeat", "release_all"):
-            self.loop.submit(InputEvent(kind=msg.type, t=self._clock()))
+            self.loop.submit(
+                InputEvent(kind=msg.type, key=msg.key, t=self._clock(), source=source or ""),
+                at=at,
+            )
+        elif msg.type == "heartbeat":
+            self.loop.submit(
+                InputEvent(kind="heartbeat", t=self._clock(), source=source or ""), at=at
+            )
+        elif msg.type == "release_all":
+            self.loop.submit(InputEvent(kind="release_all", t=self._clock(), source=source), at=at)
         elif msg.type in ("estop", "rearm"):
             self._estop = msg.type == "estop"
-            self.loop.submit(InputEvent(kind=msg.type, t=self._clock()))
+            self.loop.submit(InputEvent(kind=msg.type, t=self._clock(), source=source or ""), at=at)
             if self._estop and self.director is not None:
                 self.director.request(StopRun(type="stop_run"))
             log.warning("emergency stop %s", "ON" if self._estop else "released (re-armed)")
@@ -436,7 +490,20 @@ class Console:
                 err = "reaches are simulated; start the console with --devices sim"
             else:
                 err = self.director.request(msg)
-        return ControlAck(type="ack", ok=err is None, for_type=msg.type, error=err)
+        released: list[Key] = []
+        if source and self.released_in_acks:
+            with self._lock:
+                got = self._released.pop(source, None)
+            released = sorted(got) if got else []  # type: ignore[arg-type]
+        return ControlAck(
+            type="ack", ok=err is None, for_type=msg.type, error=err, released=released
+        )
+
+    def take_released(self) -> dict[str, set[str]]:
+        """Every connection's keys the deadman released since the last call."""
+        with self._lock:
+            out, self._released = self._released, {}
+        return out
 
     def measured_rate_hz(self) -> float:
         ts = list(self._tick_times)
@@ -454,9 +521,11 @@ class Console:
             and bool(stats["bus"]["connected"])
             and bool(stats["bus"]["healthy"])
         )
+        camera_hz = self.camera_rate_hz()
+        warnings = self.rate_warnings(camera_hz)
         if last is None:
             status = "starting"
-        elif healthy and not faults:
+        elif healthy and not faults and not warnings:
             status = "ok"
         else:
             status = "degraded"
@@ -474,7 +543,42 @@ class Console:
             model=None if self.recognizer is None else self.recognizer.model_name,
             telemetry_clients=self._hub.telemetry_clients,
             camera_clients=self._hub.camera_clients,
+            camera_rate_hz=camera_hz,
+            warnings=warnings,
         )
+
+    def camera_rate_hz(self) -> float | None:
+        """New camera frames per second over the recent ticks (None: too few ticks)."""
+        recent = list(self._recent)
+        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 1.0:
+            return None
+        frames = {f for _, _, f in recent[1:] if f is not None}
+        return len(frames) / (recent[-1][0] - recent[0][0])
+
+    def rate_warnings(self, camera_hz: float | None) -> list[str]:
+        """What runs below its configured value (empty before a second of ticks)."""
+        recent = list(self._recent)
+        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 1.0:
+            return []
+        cfg = self.config
+        out: list[str] = []
+        rate = self.measured_rate_hz()
+        floor = cfg.health_min_rate_fraction * cfg.rate_hz
+        if rate < floor:
+            out.append(
+                f"control loop at {rate:.1f} Hz, below {floor:.1f} Hz "
+                f"({cfg.health_min_rate_fraction:.0%} of {cfg.rate_hz:g} Hz)"
+            )
+        ticks = len(recent) - 1
+        over = (recent[-1][1] - recent[0][1]) / ticks
+        if over > cfg.health_max_overrun_fraction:
+            out.append(
+                f"{over:.0%} of recent ticks overran their period "
+                f"(more than {cfg.health_max_overrun_fraction:.0%})"
+            )
+        if camera_hz is not None and camera_hz < cfg.health_min_camera_hz:
+            out.append(f"camera at {camera_hz:.1f} frames/s, below {cfg.health_min_camera_hz:g}")
+        return out
 
 
 # --------------------------------------------------------------------------- building
@@ -567,7 +671,7 @@ def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Conso
         console.add_view(
             ViserView(
                 console.hub,
-                host=config.host,
+                host="127.0.0.1",  # never exposed: clients go through /viser/
                 port=config.viser_port,
                 rate_hz=config.viser_hz,
                 permutation=tuple(config.sim.permutation),

@@ -21,9 +21,11 @@ with); they are comparable with each other, not with the browser's clock.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic_core import PydanticCustomError
 
 PROTOCOL_VERSION = 1
 
@@ -37,6 +39,38 @@ class _Wire(BaseModel):
     """Base of every wire model: unknown fields are rejected, nothing is coerced silently."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class _Input(_Wire):
+    """Base of every message a client sends: strict types (``true`` is not 1.0, ``"0.5"``
+    is not a number) and finite numbers only (NaN, ±Infinity and 1e400 are refused)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+
+def _between(lo: float, hi: float, what: str, unit: str = "") -> Callable[[float], float]:
+    """A validator refusing (never clamping) values outside [lo, hi], naming the range."""
+
+    def check(v: float) -> float:
+        if not lo <= v <= hi:
+            raise PydanticCustomError(
+                "out_of_range",
+                "{what} must be between {lo} and {hi}{unit}, got {v}{unit}",
+                {"what": what, "lo": f"{lo:g}", "hi": f"{hi:g}", "unit": unit, "v": f"{v:g}"},
+            )
+        return v
+
+    return check
+
+
+#: Upper bound of every integer a client sends (ids, seeds, targets): SQLite's INTEGER.
+MAX_INT = 2**63 - 1
+
+#: Longest explicit target list of a scripted run (as many as ``count`` allows).
+MAX_RUN_LENGTH = 100
+
+#: Largest ``/ws/control`` text message accepted (bytes of UTF-8).
+MAX_CONTROL_MESSAGE = 16 * 1024
 
 
 # --------------------------------------------------------------------------- telemetry
@@ -161,49 +195,51 @@ class HelloMessage(_Wire):
 # --------------------------------------------------------------------------- control
 
 
-class KeyDown(_Wire):
+class KeyDown(_Input):
     """A key went down. Clients must not send auto-repeats (the server ignores them)."""
 
     type: Literal["keydown"]
     key: Key
 
 
-class KeyUp(_Wire):
+class KeyUp(_Input):
     type: Literal["keyup"]
     key: Key
 
 
-class Heartbeat(_Wire):
+class Heartbeat(_Input):
     """Sent by the operator page at least every 100 ms while any key is held; when
     heartbeats stop, the server releases held keys (fail-safe)."""
 
     type: Literal["heartbeat"]
 
 
-class ReleaseAll(_Wire):
+class ReleaseAll(_Input):
     """Release every held key (e.g. the window lost focus)."""
 
     type: Literal["release_all"]
 
 
-class SelectTarget(_Wire):
+class SelectTarget(_Input):
     """Demo: the simulated user reaches for object ``target``."""
 
     type: Literal["select_target"]
-    target: int = Field(ge=0)
+    target: int = Field(ge=0, le=MAX_INT)
 
 
-class ScriptedRun(_Wire):
+class ScriptedRun(_Input):
     """Demo: a sequence of reaches. ``targets`` null ⇒ the server picks
     ``count`` targets (seeded by ``seed``)."""
 
     type: Literal["scripted_run"]
-    targets: list[Annotated[int, Field(ge=0)]] | None = None
-    count: int = Field(default=6, ge=1, le=100)
-    seed: int = 0
+    targets: list[Annotated[int, Field(ge=0, le=MAX_INT)]] | None = Field(
+        default=None, max_length=MAX_RUN_LENGTH
+    )
+    count: int = Field(default=6, ge=1, le=MAX_RUN_LENGTH)
+    seed: int = Field(default=0, ge=0, le=MAX_INT)
 
 
-class StopRun(_Wire):
+class StopRun(_Input):
     """Demo: stop the current reach or scripted run."""
 
     type: Literal["stop_run"]
@@ -249,6 +285,12 @@ class ControlAck(_Wire):
     ok: bool
     for_type: str | None = Field(description="type of the message answered")
     error: str | None
+    released: list[Key] = Field(
+        default_factory=list,
+        description="keys the server released for this connection since its previous ack "
+        "because no input arrived within the heartbeat timeout (the fail-safe); a client "
+        "whose key is still down should say so and send keydown again",
+    )
 
 
 # --------------------------------------------------------------------------- REST
@@ -261,16 +303,38 @@ class Settings(_Wire):
     mode: Mode
     suspend_s: float = Field(ge=0.0, le=60.0, description="autonomy pause after manual input")
     model: ModelName
+    hysteresis: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=0.5,
+        description="while acting on a target, keep acting until p < θ − hysteresis "
+        "(0: the paper's rule)",
+    )
+    dwell_frames: int = Field(
+        default=1,
+        ge=1,
+        le=30,
+        description="consecutive frames with p ≥ θ before acting on a target (1: the paper's rule)",
+    )
 
 
-class SettingsUpdate(_Wire):
+class SettingsUpdate(_Input):
     """A partial change: omitted fields keep their value. Invalid values are rejected
-    as a whole (HTTP 422) and nothing changes."""
+    as a whole (HTTP 422, saying the allowed range) and nothing changes: out-of-range
+    numbers are refused, never clamped."""
 
-    threshold: float | None = Field(default=None, ge=0.0, le=1.0)
+    threshold: Annotated[float, AfterValidator(_between(0.0, 1.0, "θ"))] | None = Field(
+        default=None, json_schema_extra={"minimum": 0.0, "maximum": 1.0}
+    )
     mode: Mode | None = None
-    suspend_s: float | None = Field(default=None, ge=0.0, le=60.0)
+    suspend_s: (
+        Annotated[float, AfterValidator(_between(0.0, 60.0, "override hold", " s"))] | None
+    ) = Field(default=None, json_schema_extra={"minimum": 0.0, "maximum": 60.0})
     model: ModelName | None = None
+    hysteresis: Annotated[float, AfterValidator(_between(0.0, 0.5, "hysteresis"))] | None = Field(
+        default=None, json_schema_extra={"minimum": 0.0, "maximum": 0.5}
+    )
+    dwell_frames: int | None = Field(default=None, ge=1, le=30)
 
 
 class Health(_Wire):
@@ -289,6 +353,14 @@ class Health(_Wire):
     model: str | None
     telemetry_clients: int
     camera_clients: int
+    camera_rate_hz: float | None = Field(
+        default=None, description="new camera frames per second (recent ticks)"
+    )
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="why status is degraded although the devices are healthy: loop rate, "
+        "overruns or camera rate below their configured values",
+    )
 
 
 class ErrorMessage(_Wire):

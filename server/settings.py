@@ -70,6 +70,12 @@ class ConsoleConfig(BaseSettings):
     port: int = Field(8000, ge=0, le=65535, description="HTTP port (0 = any free port)")
     viser_port: int = Field(8080, ge=0, le=65535, description="3-D view port (0 = any free)")
     viser: bool = Field(True, description="run the Viser 3-D view")
+    loop_process: bool = Field(
+        True, description="run the control loop in its own process (docs/console.md)"
+    )
+    loop_nice: int = Field(
+        -5, ge=-20, le=19, description="niceness change of the loop process (needs privilege)"
+    )
     devices: Literal["sim", "real"] = "sim"
     model: ModelName = "bmlp"
     checkpoints: Path = Field(DEFAULT_CHECKPOINTS, description="folder of trained models")
@@ -78,11 +84,22 @@ class ConsoleConfig(BaseSettings):
     suspend_s: float = Field(3.0, ge=0.0, le=60.0)
     manual_rate_deg_s: float = Field(60.0, gt=0.0, le=720.0)
     heartbeat_timeout_s: float = Field(0.25, gt=0.0, le=5.0)
+    hysteresis: float = Field(0.0, ge=0.0, le=0.5, description="autonomy: keep acting to θ − h")
+    dwell_frames: int = Field(1, ge=1, le=30, description="autonomy: frames ≥ θ before acting")
     rate_hz: float = Field(30.0, gt=0.0, le=240.0, description="control-loop rate")
     max_frame_age_s: float = Field(0.2, gt=0.0, le=5.0, description="older frames block autonomy")
     camera_hz: float = Field(15.0, gt=0.0, le=60.0, description="JPEG stream rate cap")
     jpeg_quality: int = Field(80, ge=10, le=100)
     viser_hz: float = Field(20.0, gt=0.0, le=60.0, description="3-D view update rate cap")
+    health_min_rate_fraction: float = Field(
+        0.9, ge=0.0, le=1.0, description="health warns below this fraction of rate_hz"
+    )
+    health_max_overrun_fraction: float = Field(
+        0.1, ge=0.0, le=1.0, description="health warns when more recent ticks overran"
+    )
+    health_min_camera_hz: float = Field(
+        10.0, ge=0.0, le=240.0, description="health warns below this many new frames/s"
+    )
     web_dist: Path = Field(DEFAULT_WEB_DIST, description="built web client served at /")
     database_url: str = Field(
         DEFAULT_DATABASE_URL,
@@ -127,7 +144,12 @@ class ConsoleConfig(BaseSettings):
 
     def wire_settings(self) -> WireSettings:
         return WireSettings(
-            threshold=self.threshold, mode=self.mode, suspend_s=self.suspend_s, model=self.model
+            threshold=self.threshold,
+            mode=self.mode,
+            suspend_s=self.suspend_s,
+            model=self.model,
+            hysteresis=self.hysteresis,
+            dwell_frames=self.dwell_frames,
         )
 
 

@@ -14,20 +14,32 @@ Rules:
   ``suspend_s`` (3 s) after the last arrow is released.
 - Otherwise, with a fresh frame, a healthy servo bus and an estimate: a calibrated
   probability below θ holds the current command; at or above θ the wrist is sent to
-  the predicted object's predefined grasp angle.
+  the predicted object's predefined grasp angle (the paper's rule, the default).
+- Optional, off by default: ``hysteresis`` h — while the unit is acting on target k,
+  it keeps acting on k until p falls below θ − h (not θ), so p hovering around θ does
+  not flicker between active and holding; ``dwell_frames`` n — a target must be
+  predicted with p ≥ θ on n consecutive frames before the unit acts on it (also when
+  switching from another target), so one confident wrong frame does not turn the
+  wrist. h = 0 and n = 1 are exactly the paper's rule.
 - Pure manual control ("manual" mode) is the same unit with θ = 1: it never moves the
   wrist by itself (a calibrated probability of exactly 1.0 does not count either).
-- Heartbeat: the client sends input events or heartbeats; when none has arrived for
-  ``heartbeat_timeout_s`` while an arrow is held, the arrow is released at the moment
-  the timeout expired, so a held arrow stops within that bound when the client goes
-  silent. ``release_all`` (window lost focus) releases every key.
-- Emergency stop (``estop``): every key is released, the wrist command is frozen where the
-  wrist is, keydowns are ignored (no manual motion, no gripper toggle) and autonomy is
-  blocked, until ``rearm``.
+- Heartbeat, per connection: every input event carries the ``source`` it came from
+  (one control connection). Held keys and the time of the last input are tracked per
+  source; when a source that holds an arrow has sent nothing for
+  ``heartbeat_timeout_s``, *its* keys are released at the moment the timeout expired,
+  so a held arrow stops within that bound when its client goes silent, whatever other
+  connections keep sending. A key held by several sources stays held until every one
+  of them released it. ``release_all`` releases the keys of its source (window lost
+  focus, connection closed); with ``source`` None (lease change) it releases every key.
+  Each release the unit made by itself is reported once by :meth:`take_expired`.
+- Emergency stop (``estop``, from any source): every key of every source is released, the
+  wrist command is frozen where the wrist is, keydowns are ignored (no manual motion, no
+  gripper toggle) and autonomy is blocked, until ``rearm``.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -36,6 +48,8 @@ from typing import Literal
 from core.errors import UserError
 from hardware.base import ServoCommand
 from models.estimate import Estimate
+
+log = logging.getLogger(__name__)
 
 WRIST_MIN_DEG = -90.0
 WRIST_MAX_DEG = 90.0
@@ -60,12 +74,24 @@ class InputEvent:
     kind: EventKind
     key: Key | None = None
     t: float = 0.0
+    source: str | None = ""  # the connection it came from; None only for release_all
 
     def __post_init__(self) -> None:
         if self.kind not in EVENT_KINDS:
             raise ValueError(f"unknown input event kind {self.kind!r}")
         if self.kind in ("keydown", "keyup") and self.key not in ("space", "left", "right"):
             raise ValueError(f"{self.kind} needs key 'space', 'left' or 'right', got {self.key!r}")
+        if self.source is None and self.kind != "release_all":
+            raise ValueError(f"{self.kind} needs a source; only release_all may have none")
+
+
+@dataclass(frozen=True, slots=True)
+class ExpiredKeys:
+    """Keys the unit released by itself because ``source`` went silent."""
+
+    source: str
+    keys: frozenset[str]
+    at: float
 
 
 class AutonomyState(StrEnum):
@@ -93,8 +119,14 @@ class WristConfig:
     mode: Mode = "shared"
     grasp_angles: dict[int, float] = field(default_factory=dict)
     heartbeat_timeout_s: float = 0.25
+    hysteresis: float = 0.0
+    dwell_frames: int = 1
 
     def validate(self) -> None:
+        if not (math.isfinite(self.hysteresis) and 0.0 <= self.hysteresis <= 0.5):
+            raise WristConfigError(f"hysteresis must be in [0, 0.5], got {self.hysteresis}")
+        if not (isinstance(self.dwell_frames, int) and 1 <= self.dwell_frames <= 30):
+            raise WristConfigError(f"dwell_frames must be 1..30, got {self.dwell_frames}")
         if not (math.isfinite(self.threshold) and 0.0 <= self.threshold <= 1.0):
             raise WristConfigError(f"threshold must be in [0, 1], got {self.threshold}")
         if not (math.isfinite(self.suspend_s) and 0.0 <= self.suspend_s <= 60.0):
@@ -139,13 +171,17 @@ class WristControlUnit:
         self._cfg = cfg
         self._wrist = _clamp(float(initial_wrist_deg))
         self._gripper = bool(initial_gripper_closed)
-        self._held: set[str] = set()
+        self._held_by: dict[str, set[str]] = {}  # source → keys it holds
         self._integrated_to: float | None = None  # time up to which arrow motion is applied
-        self._last_input: float | None = None
+        self._last_input: dict[str, float] = {}  # source → time of its last input
+        self._expired: list[ExpiredKeys] = []
         self._last_manual_end: float | None = None  # last time a manual wrist command ended
         self._measured: float | None = None
         self._estopped = False
         self._status = AutonomyStatus(AutonomyState.BLOCKED, None, "no estimate yet")
+        self._acting_on: int | None = None  # target of the last ACTIVE decision
+        self._dwelling = False  # the last decision waited for a target's dwell
+        self._streak: tuple[int, int, object] | None = None  # (target, frames, last frame)
 
     # -- configuration ---------------------------------------------------------------
     @property
@@ -166,6 +202,12 @@ class WristControlUnit:
 
     def set_manual_rate(self, deg_s: float) -> None:
         self._set(manual_rate_deg_s=float(deg_s))
+
+    def set_hysteresis(self, hysteresis: float) -> None:
+        self._set(hysteresis=float(hysteresis))
+
+    def set_dwell_frames(self, frames: int) -> None:
+        self._set(dwell_frames=int(frames))
 
     def set_grasp_angles(self, angles: dict[int, float]) -> None:
         self._set(grasp_angles={int(k): float(v) for k, v in angles.items()})
@@ -190,8 +232,24 @@ class WristControlUnit:
         return self._estopped
 
     @property
+    def _held(self) -> frozenset[str]:
+        """Every key held by any source."""
+        out: set[str] = set()
+        for keys in self._held_by.values():
+            out |= keys
+        return frozenset(out)
+
+    @property
     def held_keys(self) -> frozenset[str]:
-        return frozenset(self._held)
+        return self._held
+
+    def held_by(self, source: str) -> frozenset[str]:
+        return frozenset(self._held_by.get(source, ()))
+
+    def take_expired(self) -> list[ExpiredKeys]:
+        """The keys released by the heartbeat timeout since the last call (oldest first)."""
+        out, self._expired = self._expired, []
+        return out
 
     def suspended_until(self) -> float | None:
         """End of the current suspension: None while no manual wrist command was made;
@@ -207,16 +265,18 @@ class WristControlUnit:
         """Apply one operator input that arrived at ``now``."""
         self._expire_heartbeat(now)
         self._integrate(now)
-        self._last_input = now
+        src = event.source
+        if src is None:  # release_all of every source (checked in InputEvent)
+            self._release(list(self._held_by), now)
+            return
+        self._last_input[src] = now
         if event.kind == "heartbeat":
             return
         if event.kind == "release_all":
-            self._release_arrows(now)
-            self._held.clear()
+            self._release([src], now)
             return
         if event.kind == "estop":
-            self._release_arrows(now)
-            self._held.clear()
+            self._release(list(self._held_by), now)
             if self._measured is not None:
                 self._wrist = _clamp(self._measured)  # stop where the wrist is
             self._estopped = True
@@ -228,26 +288,27 @@ class WristControlUnit:
             return  # no motion until re-armed
         key = event.key
         assert key is not None  # checked in InputEvent
+        mine = self._held_by.setdefault(src, set())
         if event.kind == "keydown":
-            if key in self._held:
+            if key in mine:
                 return  # auto-repeat
-            self._held.add(key)
+            held_before = self._held
+            mine.add(key)
+            if key in held_before:
+                return  # another connection holds it already: nothing new happens
             if key == "space":
                 self._gripper = not self._gripper
             else:
-                if not (self._held - {key}) & _ARROW_SIGN.keys() and self._measured is not None:
+                if not held_before & _ARROW_SIGN.keys() and self._measured is not None:
                     # Start manual rotation from where the wrist actually is.
                     self._wrist = _clamp(self._measured)
                 self._integrated_to = now
         else:  # keyup
-            if key not in self._held:
+            if key not in mine:
                 return
-            if key in _ARROW_SIGN:
-                self._held.discard(key)
-                if not self._held & _ARROW_SIGN.keys():
-                    self._last_manual_end = now
-            else:
-                self._held.discard(key)
+            mine.discard(key)
+            if key in _ARROW_SIGN and not self._held & _ARROW_SIGN.keys():
+                self._last_manual_end = now
 
     def update(
         self,
@@ -267,7 +328,14 @@ class WristControlUnit:
         self._integrate(now)
         if arm_wrist_deg is not None and math.isfinite(arm_wrist_deg):
             self._measured = float(arm_wrist_deg)
+        self._dwelling = False
         self._status = self._decide(estimate, now, frame_fresh, bus_healthy)
+        if self._status.state is AutonomyState.ACTIVE:
+            self._acting_on = self._status.target
+        elif not self._dwelling:  # waiting out another target's dwell keeps the current one
+            self._acting_on = None
+            if self._status.state is not AutonomyState.HOLDING:
+                self._streak = None
         return self.command
 
     # -- internals -----------------------------------------------------------------------
@@ -292,11 +360,22 @@ class WristControlUnit:
             return AutonomyStatus(AutonomyState.BLOCKED, None, "no estimate", p, target)
         if self._cfg.mode == "manual":
             return AutonomyStatus(AutonomyState.HOLDING, None, "manual mode (θ = 1)", p, target)
-        if not math.isfinite(p) or p < self._cfg.threshold:
+        theta = self._cfg.threshold
+        keeping = self._acting_on == target
+        floor = theta - self._cfg.hysteresis if keeping else theta
+        if not math.isfinite(p) or p < floor:
+            self._streak = None
+            below = f"θ − h = {floor:g}" if keeping and self._cfg.hysteresis else f"θ = {theta}"
+            return AutonomyStatus(
+                AutonomyState.HOLDING, None, f"p = {p:.3f} below {below}", p, target
+            )
+        frames = self._count_frame(target, estimate)
+        if not keeping and frames < self._cfg.dwell_frames:
+            self._dwelling = True
             return AutonomyStatus(
                 AutonomyState.HOLDING,
                 None,
-                f"p = {p:.3f} below θ = {self._cfg.threshold}",
+                f"p ≥ θ for class {target} on {frames} of {self._cfg.dwell_frames} frames",
                 p,
                 target,
             )
@@ -309,6 +388,19 @@ class WristControlUnit:
         return AutonomyStatus(
             AutonomyState.ACTIVE, None, f"rotating to {angle:g}° for class {target}", p, target
         )
+
+    def _count_frame(self, target: int, estimate: Estimate | None) -> int:
+        """Consecutive frames on which ``target`` had p ≥ θ, this one included (the same
+        frame seen again on a later tick counts once)."""
+        frame = getattr(estimate, "frame_index", None)
+        if self._streak is not None and self._streak[0] == target:
+            _, n, last = self._streak
+            if frame is None or frame != last:
+                n += 1
+        else:
+            n = 1
+        self._streak = (target, n, frame)
+        return n
 
     def _rate(self) -> float:
         return sum(_ARROW_SIGN[k] for k in self._held if k in _ARROW_SIGN)
@@ -325,17 +417,33 @@ class WristControlUnit:
             )
         self._integrated_to = now
 
-    def _release_arrows(self, at: float) -> None:
-        if self._held & _ARROW_SIGN.keys():
-            self._integrate(at)
-            for k in _ARROW_SIGN:
-                self._held.discard(k)
+    def _release(self, sources: list[str], at: float) -> None:
+        """Release every key of ``sources`` at time ``at``."""
+        arrows_before = bool(self._held & _ARROW_SIGN.keys())
+        self._integrate(at)
+        for src in sources:
+            self._held_by.pop(src, None)
+        if arrows_before and not self._held & _ARROW_SIGN.keys():
             self._last_manual_end = at
 
     def _expire_heartbeat(self, now: float) -> None:
-        if self._last_input is None or not self._held & _ARROW_SIGN.keys():
-            return
-        deadline = self._last_input + self._cfg.heartbeat_timeout_s
-        if now > deadline:
-            self._release_arrows(deadline)
-            self._held.clear()
+        timeout = self._cfg.heartbeat_timeout_s
+        due = sorted(
+            (self._last_input.get(src, -math.inf) + timeout, src)
+            for src, keys in self._held_by.items()
+            if keys & _ARROW_SIGN.keys()
+        )
+        for deadline, src in due:
+            if now <= deadline:
+                break
+            keys = frozenset(self._held_by.get(src, ()))
+            at = max(deadline, self._integrated_to or deadline)
+            self._release([src], at)
+            self._expired.append(ExpiredKeys(src, keys, at))
+            del self._expired[:-100]  # bounded when nobody takes them
+            log.info("released %s of %s: no input for %.2f s", sorted(keys), src, timeout)
+        # Forget sources that hold nothing and went silent long ago (bounded memory).
+        for src in [s for s, t in self._last_input.items() if now - t > 60.0]:
+            if not self._held_by.get(src):
+                self._last_input.pop(src, None)
+                self._held_by.pop(src, None)

@@ -4,7 +4,9 @@ from server.protocol import Health, Settings
 
 
 def test_health_reports_loop_and_devices(serve) -> None:  # type: ignore[no-untyped-def]
-    s = serve()
+    # Rate warnings off: this is about the devices (rates: tests/server/test_health.py),
+    # and a loaded test machine may not keep 60 Hz.
+    s = serve(health_min_rate_fraction=0.0, health_max_overrun_fraction=1.0)
     r = s.http.get(f"{s.url}/api/health")
     assert r.status_code == 200
     h = Health.model_validate(r.json())
@@ -104,3 +106,40 @@ def test_mjpeg_stream_sends_jpeg_parts(serve) -> None:  # type: ignore[no-untype
                 break
     part = buf.split(b"--frame")[1]
     assert b"Content-Type: image/jpeg" in part and b"\r\n\r\n\xff\xd8" in part
+
+
+def _mjpeg_parts_until_end(s, limit: int = 400) -> int:  # type: ignore[no-untyped-def]
+    """Reads the MJPEG stream; logs the session out after the first part; returns how
+    many parts arrived in all (the stream must end by itself)."""
+    parts = 0
+    with s.http.stream("GET", f"{s.url}/api/camera.mjpg", timeout=10) as r:
+        assert r.status_code == 200
+        for chunk in r.iter_bytes():
+            n = chunk.count(b"--frame")
+            if n and parts == 0:
+                assert s.http.post(f"{s.url}/api/logout").status_code == 204
+            parts += n
+            if parts > limit:
+                break
+    return parts
+
+
+def test_mjpeg_stream_ends_after_logout(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve(camera_hz=30.0)
+    s.auth.session_recheck_s = 0.05
+    parts = _mjpeg_parts_until_end(s)
+    # At 30 fps and a 50 ms re-check, a couple of frames at most after the logout.
+    assert parts <= 10, f"{parts} MJPEG parts; the stream ignored the logout"
+
+
+def test_hysteresis_and_dwell_are_settings_off_by_default(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve()
+    got = s.http.get(f"{s.url}/api/settings").json()
+    assert got["hysteresis"] == 0.0 and got["dwell_frames"] == 1  # the paper's rule
+    r = s.http.put(f"{s.url}/api/settings", json={"hysteresis": 0.05, "dwell_frames": 3})
+    assert r.status_code == 200, r.text
+    cfg = s.console.unit.config
+    assert cfg.hysteresis == 0.05 and cfg.dwell_frames == 3
+    for bad in ({"hysteresis": 0.7}, {"dwell_frames": 0}, {"dwell_frames": 2.5}):
+        assert s.http.put(f"{s.url}/api/settings", json=bad).status_code == 422, bad
+    assert s.console.unit.config.dwell_frames == 3

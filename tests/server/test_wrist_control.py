@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -321,3 +323,98 @@ def test_emergency_stop_freezes_the_wrist_and_refuses_keys_until_rearmed() -> No
     assert not u.estopped
     assert u.update(est(3, 0.9), 2.1).wrist_deg == 90.0  # autonomy acts again
     assert u.status.state is AutonomyState.ACTIVE and not u.status.estop
+
+
+# --------------------------------------------------------------------------- per connection
+
+
+def test_silent_connection_releases_its_arrow_although_another_sends_heartbeats() -> None:
+    u = unit(manual_rate_deg_s=60.0, heartbeat_timeout_s=0.25)
+    u.handle(InputEvent("keydown", "right", source="tab1"), 0.0)
+    # tab1 freezes; tab2 (same user) keeps sending heartbeats.
+    for i in range(1, 13):
+        u.handle(InputEvent("heartbeat", source="tab2"), i * 0.1)
+    cmd = u.update(None, 1.25)
+    assert cmd.wrist_deg == pytest.approx(15.0)  # 0.25 s at 60 °/s, then released
+    assert u.held_keys == frozenset()
+    (expired,) = u.take_expired()
+    assert (expired.source, expired.keys, expired.at) == ("tab1", frozenset({"right"}), 0.25)
+    assert u.take_expired() == []
+
+
+def test_key_held_by_two_connections_stays_held_until_both_release() -> None:
+    u = unit(manual_rate_deg_s=60.0, heartbeat_timeout_s=0.25)
+    u.handle(InputEvent("keydown", "right", source="a"), 0.0)
+    u.handle(InputEvent("keydown", "right", source="b"), 0.05)  # not twice the rate
+    u.handle(InputEvent("keyup", "right", source="a"), 0.1)
+    assert u.held_keys == frozenset({"right"})
+    for i in range(2, 6):
+        u.handle(InputEvent("heartbeat", source="b"), i * 0.1)
+    u.handle(InputEvent("keyup", "right", source="b"), 0.5)
+    assert u.update(None, 0.6).wrist_deg == pytest.approx(30.0)
+    assert u.take_expired() == []
+
+
+def test_release_all_of_one_source_keeps_the_other_and_none_releases_every_one() -> None:
+    u = unit(heartbeat_timeout_s=5.0)
+    u.handle(InputEvent("keydown", "left", source="a"), 0.0)
+    u.handle(InputEvent("keydown", "space", source="b"), 0.0)
+    u.handle(InputEvent("release_all", source="a"), 0.1)
+    assert u.held_keys == frozenset({"space"})
+    u.handle(InputEvent("release_all", source=None), 0.2)
+    assert u.held_keys == frozenset()
+    with pytest.raises(ValueError):
+        InputEvent("heartbeat", source=None)
+
+
+# --------------------------------------------------------------------------- hysteresis, dwell
+
+
+def fest(target: int, p: float, frame: int) -> Estimate:
+    return replace(est(target, p), frame_index=frame)
+
+
+def _states(u: WristControlUnit, seq: list[tuple[int, float]]) -> list[str]:
+    out = []
+    for i, (target, p) in enumerate(seq):
+        u.update(fest(target, p, i + 1), i * 0.033)
+        out.append(u.status.state.value)
+    return out
+
+
+HOVER = [(1, p) for p in (0.52, 0.47, 0.51, 0.48, 0.53, 0.46, 0.50, 0.49)]
+
+
+def test_default_is_the_papers_rule_and_flickers_around_theta() -> None:
+    states = _states(unit(), HOVER)
+    assert states == ["active", "holding"] * 4
+
+
+def test_hysteresis_keeps_acting_until_p_falls_below_theta_minus_h() -> None:
+    u = unit(hysteresis=0.05)
+    assert _states(u, HOVER) == ["active"] * 8
+    u.update(fest(1, 0.44, 99), 1.0)  # below θ − h
+    assert u.status.state is AutonomyState.HOLDING
+    u.update(fest(1, 0.47, 100), 1.1)  # not acting any more: the full θ again
+    assert u.status.state is AutonomyState.HOLDING
+
+
+def test_dwell_ignores_one_confident_wrong_frame() -> None:
+    u = unit(dwell_frames=3)
+    seq = [(1, 0.9)] * 3 + [(2, 0.95)] + [(1, 0.9)] * 2
+    assert _states(u, seq) == ["holding", "holding", "active", "holding", "active", "active"]
+    assert u.command.wrist_deg == 45.0  # never went to class 2's −60°
+    # The same frame seen on two ticks counts once.
+    v = unit(dwell_frames=2)
+    v.update(fest(3, 0.9, 7), 0.0)
+    v.update(fest(3, 0.9, 7), 0.033)
+    assert v.status.state is AutonomyState.HOLDING
+    v.update(fest(3, 0.9, 8), 0.066)
+    assert v.status.state is AutonomyState.ACTIVE and v.command.wrist_deg == 90.0
+
+
+def test_hysteresis_and_dwell_are_validated() -> None:
+    with pytest.raises(UserError):
+        unit(hysteresis=0.6)
+    with pytest.raises(UserError):
+        unit(dwell_frames=0)

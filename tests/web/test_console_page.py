@@ -48,9 +48,10 @@ class Served:
 
 
 @contextlib.contextmanager
-def _served(web_dist: Path, db_dir: Path, port: int = 0) -> Iterator[Served]:
+def _served(web_dist: Path, db_dir: Path, port: int = 0, **config: Any) -> Iterator[Served]:
     """The real console app on stand-in devices, served by uvicorn on 127.0.0.1, with
-    the accounts of ``tests.server.auth.helpers`` in ``db_dir``."""
+    the accounts of ``tests.server.auth.helpers`` in ``db_dir``; ``config`` overrides
+    console settings."""
     arm = DemoArm(reach_s=1.0)
     auth = make_auth(db_dir)
 
@@ -61,7 +62,7 @@ def _served(web_dist: Path, db_dir: Path, port: int = 0) -> Iterator[Served]:
 
     console = Console(
         ConsoleConfig.model_validate(
-            {"viser": False, "rate_hz": 30.0, "threshold": 0.5, "suspend_s": 3.0}
+            {"viser": False, "rate_hz": 30.0, "threshold": 0.5, "suspend_s": 3.0, **config}
         ),
         camera=SyntheticCamera(),
         bus=LaggingBus(),
@@ -76,9 +77,9 @@ def _served(web_dist: Path, db_dir: Path, port: int = 0) -> Iterator[Served]:
     s = Served(console, "", viser, login_token(auth, "op"), auth)
     forward = console.control
 
-    def recording(msg: AnyControl) -> ControlAck:
+    def recording(msg: AnyControl, **kw: Any) -> ControlAck:
         s.control_log.append(msg.type)
-        return forward(msg)
+        return forward(msg, **kw)
 
     console.control = recording  # type: ignore[method-assign]
     server = ServerThread(
@@ -151,8 +152,12 @@ def test_page_loads_and_traces_update(
     expect(tid(page, "value-theta")).to_have_text("0.500")
     expect(tid(page, "target-btn-3")).to_contain_text("ball")
     expect(tid(page, "camera-view")).not_to_have_attribute("data-frames", "0", timeout=TIMEOUT_MS)
-    expect(tid(page, "viser-frame")).to_have_attribute("src", served.viser.url)
+    # The 3-D view comes through the console's origin (behind the login), not its port.
+    expect(tid(page, "viser-frame")).to_have_attribute("src", f"{base_url}/viser/")
     expect(tid(page, "viser-frame")).to_be_visible()
+    expect(page.frame_locator("[data-testid=viser-frame]").locator("body")).to_have_text(
+        "scene", timeout=TIMEOUT_MS
+    )
 
     before = samples(page)
     entropy_before = tid(page, "value-mi").inner_text()
@@ -315,11 +320,19 @@ def test_theta_control_changes_autonomy(page: Any, base_url: str, served: Served
     expect(state).to_have_attribute("data-state", "active", timeout=TIMEOUT_MS)
     assert served.console.get_settings().threshold == pytest.approx(0.7)
 
-    # An out-of-range value is clamped to [0, 1] before it is sent.
-    theta.fill("7")
-    theta.press("Enter")
-    expect(theta).to_have_value("1.000")
-    expect(state).to_have_attribute("data-state", "holding", timeout=TIMEOUT_MS)
+    # An out-of-range value is refused with the allowed range, never clamped.
+    status = tid(page, "settings-status")
+    for typed in ("1.5", "-0.3"):
+        theta.fill(typed)
+        theta.press("Enter")
+        expect(status).to_have_text(
+            f"θ must be between 0 and 1, got {typed}; not saved", timeout=TIMEOUT_MS
+        )
+        expect(status).to_have_class("error")
+        assert served.console.get_settings().threshold == pytest.approx(0.7)
+    expect(state).to_have_attribute("data-state", "active", timeout=TIMEOUT_MS)
+    # The control shows the value in force again once the operator leaves it.
+    expect(theta).to_have_value("0.700", timeout=TIMEOUT_MS)
 
 
 def test_number_keys_pick_targets(page: Any, base_url: str, served: Served) -> None:
@@ -412,3 +425,94 @@ def test_a_session_ended_elsewhere_sends_the_page_to_the_login_page(
     r = httpx.post(f"{base_url}/api/logout", headers=served.headers)
     assert r.status_code == 204
     expect(page).to_have_url(re.compile(r"/login\.html\?next=%2F"), timeout=TIMEOUT_MS)
+
+
+def test_health_line_warns_when_the_camera_is_slower_than_configured(
+    page: Any, web_dist: Path, tmp_path: Path
+) -> None:
+    from playwright.sync_api import expect
+
+    # The stand-in camera gives a new frame every tick (30 /s); ask for more.
+    with _served(web_dist, tmp_path, health_min_camera_hz=100.0) as s:
+        browser_login(page, s.url, s.token)
+        open_console(page, s.url)
+        health = tid(page, "health")
+        expect(health).to_have_attribute("data-status", "degraded", timeout=TIMEOUT_MS)
+        expect(health).to_contain_text("camera at", timeout=TIMEOUT_MS)
+        expect(health).to_contain_text("below 100")
+
+
+def _hold_right_in_manual_mode(page: Any, base_url: str) -> None:
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    tid(page, "mode-manual").click()
+    expect(tid(page, "autonomy-state")).to_have_attribute(
+        "data-state", "holding", timeout=TIMEOUT_MS
+    )
+    page.keyboard.down("ArrowRight")
+    expect(tid(page, "held-keys")).to_have_attribute("data-held", "right")
+    expect(tid(page, "autonomy-state")).to_have_attribute(
+        "data-state", "suspended", timeout=TIMEOUT_MS
+    )
+
+
+def _stall_main_thread(page: Any, ms: int) -> None:
+    page.evaluate(
+        "ms => { const t = performance.now(); while (performance.now() - t < ms) {} }", ms
+    )
+
+
+def test_heartbeats_keep_their_pace_while_the_page_is_busy(
+    page: Any, base_url: str, served: Served
+) -> None:
+    """A 600 ms stall of the page's main thread (heavy drawing) no longer lets the
+    server's 250 ms fail-safe release a held key: the heartbeats come from a worker."""
+    from playwright.sync_api import expect
+
+    _hold_right_in_manual_mode(page, base_url)
+    _stall_main_thread(page, 600)
+    before = deg(page, "wrist-commanded")
+    page.wait_for_function(
+        "d => Number(document.querySelector('[data-testid=wrist-commanded]').dataset.deg) > d + 3",
+        arg=before,
+        timeout=TIMEOUT_MS,
+    )
+    held = tid(page, "held-keys")
+    expect(held).not_to_have_attribute("data-server-released", "right")
+    assert "right" in served.console.unit.held_keys
+    page.keyboard.up("ArrowRight")
+    expect(held).to_have_attribute("data-held", "")
+
+
+def test_a_key_the_server_released_is_shown_and_pressed_again(
+    page: Any, web_dist: Path, tmp_path: Path
+) -> None:
+    """The page's main thread freezes for 1.6 s while → is held: past the worker's 1 s
+    watchdog its heartbeats stop and the server's fail-safe releases the key. The next
+    ack says so; the page shows it and, the key still being down, presses it again."""
+
+    # Slow rotation, so the wrist is far from its limit after the freeze.
+    with _served(web_dist, tmp_path, manual_rate_deg_s=20.0) as s:
+        browser_login(page, s.url, s.token)
+        _check_release_and_reassert(page, s.url)
+
+
+def _check_release_and_reassert(page: Any, base_url: str) -> None:
+    from playwright.sync_api import expect
+
+    _hold_right_in_manual_mode(page, base_url)
+    _stall_main_thread(page, 1600)
+    held = tid(page, "held-keys")
+    expect(held).to_have_attribute("data-server-released", "right", timeout=TIMEOUT_MS)
+    expect(held).to_have_attribute("data-reasserted", "1")
+    expect(tid(page, "settings-status")).to_contain_text("no heartbeat reached it in time")
+    # Pressed again: the wrist keeps turning while the key is down.
+    before = deg(page, "wrist-commanded")
+    page.wait_for_function(
+        "d => Number(document.querySelector('[data-testid=wrist-commanded]').dataset.deg) > d + 3",
+        arg=before,
+        timeout=TIMEOUT_MS,
+    )
+    page.keyboard.up("ArrowRight")
+    expect(held).to_have_attribute("data-held", "")

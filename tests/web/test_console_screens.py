@@ -307,7 +307,8 @@ def test_view_presets_move_this_viewers_camera(page: Any, base_url: str, served:
 
     open_console(page, base_url)
     frame = tid(page, "viser-frame")
-    expect(frame).to_have_attribute("src", served.viser.url)
+    proxied = f"{base_url}/viser/"  # the console serves the 3-D view behind its login
+    expect(frame).to_have_attribute("src", proxied)
     names = list(CAMERA_PRESETS)
     expect(tid(page, "view-presets").locator("button")).to_have_count(len(names))
     top = names.index("top")
@@ -320,7 +321,7 @@ def test_view_presets_move_this_viewers_camera(page: Any, base_url: str, served:
     assert [float(v) for v in q["initialCameraLookAt"][0].split(",")] == list(at)
     expect(tid(page, f"view-preset-{top}")).to_have_class("on")
     tid(page, "view-preset-0").click()
-    expect(frame).to_have_attribute("src", served.viser.url)
+    expect(frame).to_have_attribute("src", proxied)
 
 
 def test_every_page_has_a_favicon(page: Any, served: Served, base_url: str) -> None:
@@ -349,9 +350,9 @@ def test_an_observer_sees_view_only_not_a_fault(page: Any, served: Served) -> No
 def test_a_key_the_server_released_is_logged_and_shown(
     page: Any, base_url: str, served: Served
 ) -> None:
-    """The page holds → while the server lets go of it (here a release_all from another
-    path, as its heartbeat fail-safe would): the page says so instead of showing the key
-    as held."""
+    """The page holds → while the server lets go of it (here a release of every
+    connection's keys, as a lease change does): the page says so instead of showing the
+    key as held."""
     from playwright.sync_api import expect
 
     from server.protocol import ReleaseAll
@@ -363,7 +364,7 @@ def test_a_key_the_server_released_is_logged_and_shown(
     )
     wait_samples(page, 3)
     expect(tid(page, "action-log").locator("li[data-kind=released]")).to_have_count(0)
-    served.console.control(ReleaseAll(type="release_all"))
+    served.console.control(ReleaseAll(type="release_all"), source=None)
     expect(tid(page, "action-log").locator("li[data-kind=released]")).to_have_count(
         1, timeout=TIMEOUT_MS
     )

@@ -7,6 +7,7 @@ import { CameraView } from "./camera";
 import { ConsoleView, RateMeter } from "./console";
 import { byTestId, setData, setText } from "./dom";
 import { WristGauge } from "./gauge";
+import { ControlChannel } from "./control_channel";
 import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
 import { SettingsPanel } from "./settings";
 import { Traces } from "./traces";
@@ -24,7 +25,7 @@ import {
   stopRun,
   telemetryView,
 } from "./wire";
-import type { HelloMessage, TargetInfo, TelemetryView } from "./wire";
+import type { HelloMessage, Key, TargetInfo, TelemetryView } from "./wire";
 import type { ViewPreset } from "./generated/protocol";
 import { ReconnectingSocket } from "./ws";
 import type { ConnState } from "./ws";
@@ -176,12 +177,22 @@ function main(me: Me | null): void {
   const banner = new StudyBanner();
   let loopHz: number | null = null;
 
-  const control = new ReconnectingSocket({
+  // The control socket and its heartbeats live in a Web Worker (control_channel.ts).
+  const control = new ControlChannel({
     path: "/ws/control",
     onMessage: (data) => {
-      if (typeof data !== "string") return;
       try {
-        const reply = JSON.parse(data) as { type?: string; ok?: boolean; error?: string | null };
+        const reply = JSON.parse(data) as {
+          type?: string;
+          ok?: boolean;
+          error?: string | null;
+          released?: Key[];
+        };
+        // The server's fail-safe released keys (our messages arrived late): show it and
+        // press again what is still held down here.
+        if (reply.type === "ack" && reply.released !== undefined && reply.released.length > 0) {
+          manual.serverReleased(reply.released);
+        }
         if ((reply.type === "ack" && reply.ok === false) || reply.type === "error") {
           setText(status, controlError(reply.error ?? "rejected"));
           status.classList.add("error");
@@ -192,12 +203,8 @@ function main(me: Me | null): void {
     },
     onState: (s) => {
       setData(byTestId("conn-control"), "state", s);
-      if (s === "open") {
-        manual.releaseAll(); // a fresh connection starts with nothing held
-        manual.startHeartbeat(100);
-      } else {
-        manual.stopHeartbeat();
-      }
+      // A fresh connection starts with nothing held; the worker sends the heartbeats.
+      if (s === "open") manual.releaseAll();
     },
   });
   const manual = new ManualControl((msg) => control.send(msg));
@@ -208,6 +215,18 @@ function main(me: Me | null): void {
     setText(heldEl, keys === "" ? "" : `holding: ${keys}`);
     byTestId("btn-left").classList.toggle("pressed", held.has("left"));
     byTestId("btn-right").classList.toggle("pressed", held.has("right"));
+  });
+  manual.onServerRelease((released, again) => {
+    const keys = released.join(" ");
+    setData(heldEl, "serverReleased", keys);
+    const n = Number(heldEl.dataset["reasserted"] ?? "0") + again.length;
+    setData(heldEl, "reasserted", String(n));
+    setText(
+      status,
+      `the arm stopped ${keys}: no heartbeat reached it in time` +
+        (again.length > 0 ? ` — still held, pressed again` : ` — released`),
+    );
+    status.classList.add("error");
   });
   attachHoldButton(byTestId("btn-left"), manual, "left");
   attachHoldButton(byTestId("btn-right"), manual, "right");
@@ -357,7 +376,11 @@ function main(me: Me | null): void {
       .then((h) => {
         loopHz = h.loop_rate_hz;
         setData(healthEl, "status", h.status);
-        setText(healthEl, `${h.status} · ${h.devices}${h.faults.length > 0 ? ` · ${h.faults.join(", ")}` : ""}`);
+        // Degraded also when the loop, its overruns or the camera fall below their
+        // configured values (h.warnings), not only on device faults.
+        const why = [...h.faults, ...(h.warnings ?? [])];
+        setText(healthEl, `${h.status} · ${h.devices}${why.length > 0 ? ` · ${why.join(", ")}` : ""}`);
+        healthEl.title = why.join("\n");
       })
       .catch(() => {
         setData(healthEl, "status", "unreachable");

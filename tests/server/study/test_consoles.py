@@ -248,6 +248,7 @@ def test_grasp_serve_on_postgresql_holds_a_console_lease(
 
     console, _ = make_console()
     monkeypatch.setattr(console_mod, "build_console", lambda config: console)
+    monkeypatch.setenv("GRASP_LOOP_PROCESS", "false")  # the injected console, in process
     real_start = console.start
     seen: list[int] = []
 

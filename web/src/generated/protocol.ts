@@ -116,11 +116,16 @@ export interface Settings {
   /** autonomy pause after manual input; ≥ 0.0, ≤ 60.0 */
   suspend_s: number;
   model: "bmlp" | "bgru";
+  /** while acting on a target, keep acting until p < θ − hysteresis (0: the paper's rule); ≥ 0.0, ≤ 0.5; default 0.0 */
+  hysteresis?: number;
+  /** consecutive frames with p ≥ θ before acting on a target (1: the paper's rule); ≥ 1, ≤ 30; default 1 */
+  dwell_frames?: number;
 }
 
 /**
  * A partial change: omitted fields keep their value. Invalid values are rejected
- * as a whole (HTTP 422) and nothing changes.
+ * as a whole (HTTP 422, saying the allowed range) and nothing changes: out-of-range
+ * numbers are refused, never clamped.
  */
 export interface SettingsUpdate {
   /** ≥ 0.0, ≤ 1.0; default null */
@@ -131,6 +136,10 @@ export interface SettingsUpdate {
   suspend_s?: number | null;
   /** default null */
   model?: "bmlp" | "bgru" | null;
+  /** ≥ 0.0, ≤ 0.5; default null */
+  hysteresis?: number | null;
+  /** ≥ 1, ≤ 30; default null */
+  dwell_frames?: number | null;
 }
 
 /** A camera viewpoint of the 3-D view (world metres, z up). */
@@ -186,7 +195,7 @@ export interface ReleaseAll {
 /** Demo: the simulated user reaches for object ``target``. */
 export interface SelectTarget {
   type: "select_target";
-  /** ≥ 0 */
+  /** ≥ 0, ≤ 9223372036854775807 */
   target: number;
 }
 
@@ -200,7 +209,7 @@ export interface ScriptedRun {
   targets?: number[] | null;
   /** ≥ 1, ≤ 100; default 6 */
   count?: number;
-  /** default 0 */
+  /** ≥ 0, ≤ 9223372036854775807; default 0 */
   seed?: number;
 }
 
@@ -233,6 +242,8 @@ export interface ControlAck {
   /** type of the message answered */
   for_type: string | null;
   error: string | null;
+  /** keys the server released for this connection since its previous ack because no input arrived within the heartbeat timeout (the fail-safe); a client whose key is still down should say so and send keydown again */
+  released?: ("space" | "left" | "right")[];
 }
 
 /** ``GET /api/health``. */
@@ -251,6 +262,10 @@ export interface Health {
   model: string | null;
   telemetry_clients: number;
   camera_clients: number;
+  /** new camera frames per second (recent ticks); default null */
+  camera_rate_hz?: number | null;
+  /** why status is degraded although the devices are healthy: loop rate, overruns or camera rate below their configured values */
+  warnings?: string[];
 }
 
 /** Sent before the server closes a WebSocket because of a bad message. */
