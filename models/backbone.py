@@ -147,7 +147,9 @@ class _OnnxRunner:
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         so.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
-        so.add_session_config_entry("session.set_denormal_as_zero", "1")
+        # No "session.set_denormal_as_zero": it sets flush-to-zero on the *calling* thread,
+        # which then changes every float operation of the process that runs a backbone
+        # (the console, the tests) — subnormals silently become 0.
         so.log_severity_level = 3
         model = str(onnx_path) if isinstance(onnx_path, Path) else onnx_path
         self.session = ort.InferenceSession(model, so, providers=["CPUExecutionProvider"])

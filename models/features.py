@@ -20,7 +20,6 @@ import hashlib
 import json
 import logging
 import os
-import tempfile
 import time
 from collections.abc import Callable, Iterator, Sized
 from pathlib import Path
@@ -125,6 +124,31 @@ def _cached(npy: Path, meta_path: Path, expect: dict[str, Any]) -> np.ndarray | 
     return arr
 
 
+#: Seconds between progress checkpoints of a long extraction.
+CHECKPOINT_S = 10.0
+
+
+def _partial_paths(npy: Path) -> tuple[Path, Path]:
+    return npy.with_name(npy.name + ".partial"), npy.with_name(npy.name + ".partial.json")
+
+
+def _resume_point(
+    partial: Path, progress_path: Path, expect: dict[str, Any], shape: tuple[int, int]
+) -> int:
+    """Frames already extracted into ``partial`` for ``expect`` (0: start afresh)."""
+    if not (partial.is_file() and progress_path.is_file()):
+        return 0
+    try:
+        rec = json.loads(progress_path.read_text())
+        done = int(rec.pop("done"))
+        arr = np.load(partial, mmap_mode="r")
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0
+    if rec != expect or arr.shape != shape or arr.dtype != np.float32 or not 0 < done <= shape[0]:
+        return 0
+    return done
+
+
 def extract_features(
     dataset_root: Path,
     split: str,
@@ -161,38 +185,50 @@ def extract_features(
             log.info("features of %s/%s from cache %s", root, split, npy)
             return hit
     npy.parent.mkdir(parents=True, exist_ok=True)
-    # The array is renamed into place only when complete, and a sidecar that matches
-    # ``expect`` describes any complete array written for ``expect``: an old valid cache
-    # stays valid until the new one replaces it.
+    # The array grows in ``<split>.npy.partial`` beside the cache and is renamed into place
+    # only when complete; a sidecar that matches ``expect`` describes any complete array
+    # written for ``expect``, so an old valid cache stays valid until the new one replaces
+    # it. Progress is checkpointed (``.partial.json``: frames done, after a flush), so an
+    # interrupted extraction of a long split resumes where it stopped.
     t0 = time.perf_counter()
-    fd, tmp = tempfile.mkstemp(prefix=f".{npy.name}.", suffix=".tmp", dir=npy.parent)
-    os.close(fd)
-    try:
-        out = np.lib.format.open_memmap(
-            tmp, mode="w+", dtype=np.float32, shape=(n, int(backbone.feature_dim))
+    partial, progress_path = _partial_paths(npy)
+    shape = (n, int(backbone.feature_dim))
+    done = _resume_point(partial, progress_path, expect, shape) if not force else 0
+    if done == 0:
+        progress_path.unlink(missing_ok=True)
+        out = np.lib.format.open_memmap(partial, mode="w+", dtype=np.float32, shape=shape)
+    else:
+        out = np.lib.format.open_memmap(partial, mode="r+")
+        log.info("resuming features of %s/%s at frame %d of %d", root, split, done, n)
+    bar = tqdm(total=n, initial=done, desc=f"features {split}", unit="frame", disable=not progress)
+    last_checkpoint = time.perf_counter()
+    with contextlib.closing(bar):
+        frames_of = sp.frames
+        batches = (
+            frames_of.iter_batches(batch)
+            if done == 0
+            else (frames_of[s : min(s + batch, n)] for s in range(done, n, batch))
         )
-        done = 0
-        bar = tqdm(total=n, desc=f"features {split}", unit="frame", disable=not progress)
-        with contextlib.closing(bar):
-            for frames in sp.frames.iter_batches(batch):
-                f = backbone.features(np.asarray(frames))
-                if f.shape != (len(frames), backbone.feature_dim):
-                    raise RuntimeError(f"backbone returned features of shape {f.shape}")
-                out[done : done + len(frames)] = f
-                done += len(frames)
-                bar.update(len(frames))
-        if done != n:
-            raise RuntimeError(f"split {split} yielded {done} frames, expected {n}")
-        out.flush()
-        del out
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; cache files are ordinary
-        os.replace(tmp, npy)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
+        for frames in batches:
+            f = backbone.features(np.asarray(frames))
+            if f.shape != (len(frames), backbone.feature_dim):
+                raise RuntimeError(f"backbone returned features of shape {f.shape}")
+            out[done : done + len(frames)] = f
+            done += len(frames)
+            bar.update(len(frames))
+            if time.perf_counter() - last_checkpoint >= CHECKPOINT_S:
+                out.flush()
+                write_json_atomic(progress_path, {**expect, "done": done})
+                last_checkpoint = time.perf_counter()
+    if done != n:
+        raise RuntimeError(f"split {split} yielded {done} frames, expected {n}")
+    out.flush()
+    del out
+    with open(partial, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.chmod(partial, 0o666 & ~_umask())
+    os.replace(partial, npy)
+    progress_path.unlink(missing_ok=True)
     seconds = time.perf_counter() - t0
     write_json_atomic(meta_path, {**expect, "seconds": round(seconds, 2)})
     log.info("extracted %d features of %s/%s in %.1f s", n, root, split, seconds)

@@ -21,3 +21,4 @@ ConsoleDep = Annotated[ConsoleBackend, Depends(get_console)]
 
 #: A database id in a URL path: a positive 64-bit integer (larger ones are 422, not 500).
 DbId = Annotated[int, Path(ge=1, le=MAX_INT, description="database id")]
+EventSeq = Annotated[int, Path(ge=0, le=MAX_INT, description="event number within a session")]

@@ -26,7 +26,7 @@ from starlette.requests import HTTPConnection, Request
 
 from core.errors import UserError
 from server.auth.deps import SAFE_METHODS, current_user
-from server.routes.deps import DbId
+from server.routes.deps import DbId, EventSeq
 from server.study import schemas
 from server.study.export import plot_data, results_csv
 from server.study.service import Conflict, NotFound, StudyService
@@ -127,7 +127,7 @@ def get_participant(pid: DbId, study: StudyDep) -> schemas.ParticipantDetail:
 
 @router.patch("/participants/{pid}", response_model=schemas.ParticipantDetail)
 def update_participant(
-    pid: int, body: schemas.ParticipantUpdate, study: StudyDep
+    pid: DbId, body: schemas.ParticipantUpdate, study: StudyDep
 ) -> schemas.ParticipantDetail:
     """Change a participant's code or notes."""
     try:
@@ -177,7 +177,7 @@ def mark(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
 
 
 @router.post("/sessions/{sid}/undo", response_model=schemas.SessionDetail)
-def undo(sid: int, study: StudyDep) -> schemas.SessionDetail:
+def undo(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
     """Cancel the newest mark or counting error (recorded as an ``undo`` event)."""
     try:
         return study.undo(sid)
@@ -205,7 +205,7 @@ def counting_error(
 
 @router.put("/sessions/{sid}/counting-errors/{seq}/note", response_model=schemas.SessionDetail)
 def counting_error_note(
-    sid: int, seq: int, body: schemas.NoteIn, study: StudyDep
+    sid: DbId, seq: EventSeq, body: schemas.NoteIn, study: StudyDep
 ) -> schemas.SessionDetail:
     """Set the note of counting error ``seq`` (recorded as a ``note`` event)."""
     try:

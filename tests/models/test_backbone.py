@@ -180,3 +180,13 @@ def test_bench_backbone_rows(ckpt):
         progress=False,
     )
     assert [(r["size"], r["runtime"]) for r in res["rows"]] == [(64, "onnx"), (64, "torch-plain")]
+
+
+def test_onnx_runtime_leaves_the_process_float_state_alone(ckpt):
+    """Running the ONNX path must not switch the calling thread to flush-to-zero: that
+    silently changed every later float operation of the process (the fuzz tests' float
+    generator refuses to run under it)."""
+    bb = Backbone.load(ckpt, runtime="onnx")
+    bb.features(np.zeros((64, 64, 3), np.uint8))
+    tiny = np.float32(1e-40)  # a subnormal float32
+    assert tiny * np.float32(1.0) > 0

@@ -97,7 +97,8 @@ def test_interrupted_extraction_leaves_no_cache(tmp_path):
     with pytest.raises(RuntimeError, match="crashed"):
         extract_features(tmp_path, "train", bad, batch=4, progress=False, loader=_loader(splits))
     folder = tmp_path / "features" / bad.id
-    assert list(folder.iterdir()) == []  # no partial array, no temp file, no sidecar
+    # No cache and no sidecar; at most the partial array, which nothing reads as a cache.
+    assert {p.name for p in folder.iterdir()} <= {"train.npy.partial"}
     good = FakeBackbone()
     f = extract_features(tmp_path, "train", good, batch=4, progress=False, loader=_loader(splits))
     assert f.shape == (12, 16)
@@ -167,3 +168,39 @@ def test_cli_extract_on_a_dataset_folder(tmp_path, monkeypatch, capsys):
     np.testing.assert_allclose(cached, bb.features(frames), atol=1e-5)
     # Bad input: a folder that is not a dataset.
     assert main(["features", "extract", "--data", str(tmp_path / "nope")]) == 2
+
+
+def test_interrupted_extraction_resumes_where_it_stopped(tmp_path, monkeypatch):
+    import models.features as mf
+
+    monkeypatch.setattr(mf, "CHECKPOINT_S", 0.0)  # checkpoint after every batch
+    splits = {"train": FakeSplit(20)}
+    reference = np.array(
+        extract_features(
+            tmp_path / "ref",
+            "train",
+            FakeBackbone(),
+            batch=4,
+            progress=False,
+            loader=_loader(splits),
+        )
+    )
+    bad = FakeBackbone(fail_after=3)  # three batches (12 frames) done, then a crash
+    with pytest.raises(RuntimeError, match="crashed"):
+        extract_features(tmp_path, "train", bad, batch=4, progress=False, loader=_loader(splits))
+    folder = tmp_path / "features" / bad.id
+    assert json.loads((folder / "train.npy.partial.json").read_text())["done"] == 12
+    assert not (folder / "train.npy").exists()
+    good = FakeBackbone()
+    got = extract_features(tmp_path, "train", good, batch=4, progress=False, loader=_loader(splits))
+    assert good.calls == 2  # only frames 12..19
+    np.testing.assert_array_equal(np.asarray(got), reference)
+    assert {p.name for p in folder.iterdir()} == {"train.npy", "train.json"}
+    # A partial made for other frames (another split content) is not resumed.
+    bad2 = FakeBackbone(id="zzz", fail_after=2)
+    with pytest.raises(RuntimeError):
+        extract_features(tmp_path, "train", bad2, batch=4, progress=False, loader=_loader(splits))
+    changed = {"train": FakeSplit(20, seed=5)}
+    fresh = FakeBackbone(id="zzz")
+    extract_features(tmp_path, "train", fresh, batch=4, progress=False, loader=_loader(changed))
+    assert fresh.calls == 5
