@@ -515,6 +515,18 @@ def _load_results(path: Path) -> FrameResults | None:
     return FrameResults(**{k: d[k] for k in _RESULT_KEYS}, alternatives=alts)
 
 
+def _display_path(path: str | None) -> str | None:
+    """``path`` relative to the working folder when it lies below it (reports are shared;
+    the machine's own folders are not theirs to show)."""
+    if not path:
+        return None
+    p = Path(path)
+    try:
+        return str(p.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return p.name
+
+
 def _versions() -> dict[str, str]:
     import platform
     from importlib import metadata
@@ -733,7 +745,7 @@ def run_experiment(
         "versions": _versions(),
         "settings": preset.to_dict(),
         "dataset": str(data_root),
-        "backbone": bb.describe().get("source") or "default",
+        "backbone": _display_path(bb.describe().get("source")) or "default",
         "backbone_id": bb.id,
         "T": preset.T,
     }
