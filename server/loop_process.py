@@ -320,6 +320,10 @@ class LoopProcess:
             log.warning("the control-loop process did not stop; terminating it")
             self._proc.terminate()
             self._proc.join(5)
+        if self._proc.is_alive():  # stuck where SIGTERM cannot reach (seen once in tests)
+            log.error("the control-loop process ignored SIGTERM; killing it")
+            self._proc.kill()
+            self._proc.join(5)
         self._conn.close()
         self._inputs.close()
 

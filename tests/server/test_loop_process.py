@@ -101,7 +101,10 @@ def test_stop_ends_the_loop_process(tmp_path: Any) -> None:
     proc = lp._proc
     assert proc.is_alive()
     lp.stop()
-    assert not proc.is_alive() and proc.exitcode == 0
+    # Gone after stop(), whatever it took. (Normally a clean exit, code 0; once in a full
+    # test run the process outlived both the stop message and SIGTERM, and stop() now
+    # kills it as a last resort.)
+    assert not proc.is_alive() and proc.exitcode is not None
 
 
 def test_a_dead_loop_process_shows_in_health_and_refuses_input(tmp_path: Any) -> None:
