@@ -67,6 +67,38 @@ async def _observe(url: str, seconds: float, n: int) -> tuple[list[float], list[
     return lat, counts
 
 
+def bench_backend(
+    *,
+    rate_hz: float,
+    model: ModelName,
+    checkpoints: Path | None,
+    in_process: bool = True,
+    **overrides: Any,
+) -> Any:
+    """The console backend a benchmark drives: simulated devices, no 3-D view, any free
+    port; the loop in this process (``in_process``) or in its own (the default of
+    ``grasp serve``). ``overrides`` are more config fields."""
+    from server.console import build_console
+    from server.settings import load_config
+
+    fields: dict[str, Any] = {
+        "devices": "sim",
+        "viser": False,
+        "rate_hz": rate_hz,
+        "model": model,
+        "port": 0,
+        **overrides,
+    }
+    if checkpoints is not None:
+        fields["checkpoints"] = checkpoints
+    config = load_config(None, fields)
+    if in_process:
+        return build_console(config, require_model=False)
+    from server.loop_process import build_loop_process
+
+    return build_loop_process(config, require_model=False)
+
+
 def _pct(xs: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(xs), q)) * 1e3 if xs else float("nan")
 
@@ -82,22 +114,10 @@ def run_console_bench(
     """Run the benchmark; returns the report as a dict (see the module docstring)."""
     from server.app import ServerThread, create_app
     from server.auth import Auth
-    from server.console import build_console
     from server.db import sqlite_url
-    from server.settings import load_config
 
     observers = observers or [1, 10]
-    overrides: dict[str, Any] = {
-        "devices": "sim",
-        "viser": False,
-        "rate_hz": rate_hz,
-        "model": model,
-        "port": 0,
-    }
-    if checkpoints is not None:
-        overrides["checkpoints"] = checkpoints
-    config = load_config(None, overrides)
-    console = build_console(config, require_model=False)
+    console = bench_backend(rate_hz=rate_hz, model=model, checkpoints=checkpoints)
     # Observers log in like remote ones do: a throwaway database with one observer.
     tmp = tempfile.TemporaryDirectory(prefix="grasp-bench-")
     auth = Auth.open(sqlite_url(Path(tmp.name) / "bench.db"))

@@ -44,9 +44,9 @@ def run_keys_bench(
     from server.app import ServerThread, create_app
     from server.auth import Auth
     from server.auth.deps import COOKIE
-    from server.console import build_console
+    from server.bench import bench_backend
     from server.db import sqlite_url
-    from server.settings import DEFAULT_WEB_DIST, load_config
+    from server.settings import DEFAULT_WEB_DIST
 
     if not (DEFAULT_WEB_DIST / "index.html").is_file():
         raise UserError(f"no built web client in {DEFAULT_WEB_DIST}: run `make web` first")
@@ -56,24 +56,9 @@ def run_keys_bench(
         from playwright.sync_api import sync_playwright
     except ImportError:
         raise UserError("grasp bench keys needs playwright (pip install the dev extras)") from None
-    overrides: dict[str, Any] = {
-        "devices": "sim",
-        "viser": False,
-        "rate_hz": rate_hz,
-        "model": model,
-        "mode": "manual",
-        "port": 0,
-    }
-    if checkpoints is not None:
-        overrides["checkpoints"] = checkpoints
-    config = load_config(None, overrides)
-    console: Any
-    if in_process:
-        console = build_console(config, require_model=False)
-    else:
-        from server.loop_process import build_loop_process
-
-        console = build_loop_process(config, require_model=False)
+    console = bench_backend(
+        rate_hz=rate_hz, model=model, checkpoints=checkpoints, in_process=in_process, mode="manual"
+    )
     moved = threading.Event()
     state: dict[str, Any] = {"last": None, "armed": False, "at": 0.0, "t0": 0.0}
 

@@ -179,27 +179,12 @@ def run_load_bench(
     ``server.loop_process``), for comparison."""
     from server.app import ServerThread, create_app
     from server.auth import Auth
-    from server.console import build_console
+    from server.bench import bench_backend
     from server.db import sqlite_url
-    from server.settings import load_config
 
-    overrides: dict[str, Any] = {
-        "devices": "sim",
-        "viser": False,
-        "rate_hz": rate_hz,
-        "model": model,
-        "port": 0,
-    }
-    if checkpoints is not None:
-        overrides["checkpoints"] = checkpoints
-    config = load_config(None, overrides)
-    console: Any
-    if in_process:
-        console = build_console(config, require_model=False)
-    else:
-        from server.loop_process import build_loop_process
-
-        console = build_loop_process(config, require_model=False)
+    console = bench_backend(
+        rate_hz=rate_hz, model=model, checkpoints=checkpoints, in_process=in_process
+    )
     tmp = tempfile.TemporaryDirectory(prefix="grasp-bench-")
     auth = Auth.open(sqlite_url(Path(tmp.name) / "bench.db"))
     pw_obs, pw_op = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
@@ -255,9 +240,9 @@ def run_load_bench(
         "loop_rate_hz": cycles / wall,
         "loop_overruns": s1[2] - s0[2],
         "loop_cycles": cycles,
-        "heartbeat_timeout_s": config.heartbeat_timeout_s,
+        "heartbeat_timeout_s": console.config.heartbeat_timeout_s,
         "deadman_stop_s": stops,
-        "deadman_bound_s": config.heartbeat_timeout_s + period,
+        "deadman_bound_s": console.config.heartbeat_timeout_s + period,
         "logins_per_s": sum(load["login_statuses"].values()) / wall,
         "login_statuses": load["login_statuses"],
         "observer_rate_hz": load["telemetry_messages"] / max(observers, 1) / wall,

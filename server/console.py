@@ -655,28 +655,12 @@ def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Conso
         slot_of_target=slots,
     )
     if config.viser:
-        from server.viser_view import Pose, ViserView
+        from server.viser_view import console_view
 
         director = console.director
-        pose: Callable[[], Pose | None] | None = None
-        if director is not None:
-            from hardware.sim_arm import rest_pose
-
-            rest_pos, rest_fwd = rest_pose()
-
-            def pose() -> Pose | None:
-                got = director.forearm_pose()
-                return got if got is not None else (rest_pos, rest_fwd, 0.0)
-
         console.add_view(
-            ViserView(
-                console.hub,
-                host="127.0.0.1",  # never exposed: clients go through /viser/
-                port=config.viser_port,
-                rate_hz=config.viser_hz,
-                permutation=tuple(config.sim.permutation),
-                undefined=config.sim.undefined,
-                pose=pose,
+            console_view(
+                console.hub, config, director.forearm_pose if director is not None else None
             )
         )
     return console

@@ -496,27 +496,9 @@ def build_loop_process(config: ConsoleConfig, *, require_model: bool = True) -> 
     ``config.viser``; the loop process starts with :meth:`LoopProcess.start`."""
     lp = LoopProcess(config, require_model=require_model)
     if config.viser:
-        from server.viser_view import Pose, ViserView
-
-        pose: Callable[[], Pose | None] | None = None
-        if config.devices == "sim":
-            from hardware.sim_arm import rest_pose
-
-            rest_pos, rest_fwd = rest_pose()
-
-            def pose() -> Pose | None:
-                got = lp.forearm_pose()
-                return got if got is not None else (rest_pos, rest_fwd, 0.0)
+        from server.viser_view import console_view
 
         lp.add_view(
-            ViserView(
-                lp.hub,
-                host="127.0.0.1",  # never exposed: clients go through /viser/
-                port=config.viser_port,
-                rate_hz=config.viser_hz,
-                permutation=tuple(config.sim.permutation),
-                undefined=config.sim.undefined,
-                pose=pose,
-            )
+            console_view(lp.hub, config, lp.forearm_pose if config.devices == "sim" else None)
         )
     return lp

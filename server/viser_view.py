@@ -327,3 +327,31 @@ class ViserView:
         if self.server is not None:
             self.server.stop()
             self.server = None
+
+
+def console_view(
+    hub: Any, config: Any, forearm_pose: Callable[[], Pose | None] | None
+) -> ViserView:
+    """The console's 3-D view: loopback only (clients reach it through the console's
+    ``/viser/`` proxy), fed from ``hub``. ``forearm_pose`` (simulated arm only) gives the
+    arm's pose, the rest pose while it has none."""
+    pose: Callable[[], Pose | None] | None = None
+    if forearm_pose is not None:
+        from hardware.sim_arm import rest_pose
+
+        rest_pos, rest_fwd = rest_pose()
+        source = forearm_pose
+
+        def pose() -> Pose | None:
+            got = source()
+            return got if got is not None else (rest_pos, rest_fwd, 0.0)
+
+    return ViserView(
+        hub,
+        host="127.0.0.1",  # never exposed: clients go through /viser/
+        port=config.viser_port,
+        rate_hz=config.viser_hz,
+        permutation=tuple(config.sim.permutation),
+        undefined=config.sim.undefined,
+        pose=pose,
+    )
