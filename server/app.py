@@ -1,6 +1,6 @@
 """The FastAPI application factory and a uvicorn runner for a background thread.
 
-The app is a thin shell around a :class:`ConsoleBackend` (``server.console.Console``
+The app is a thin shell around a :class:`~server.backend.ConsoleBackend` (``server.console.Console``
 in the product, small fakes in tests): routes read the backend through the
 ``ConsoleDep`` dependency and never touch devices themselves.
 """
@@ -15,7 +15,6 @@ import socket
 import threading
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Protocol
 
 import uvicorn
 from fastapi import FastAPI, Request
@@ -28,42 +27,13 @@ from server.auth.deps import CurrentUser
 from server.auth.lease import LeaseState
 from server.auth.service import Auth
 from server.auth.web import install_one_time_login
+from server.backend import ConsoleBackend
 from server.protocol import (
     PROTOCOL_VERSION,
-    AnyControl,
-    ControlAck,
-    Health,
-    HelloMessage,
     ReleaseAll,
-    Settings,
-    SettingsUpdate,
 )
-from server.telemetry import Snapshot, TelemetryHub
 
 log = logging.getLogger(__name__)
-
-
-class ConsoleBackend(Protocol):
-    """What the routes need from the running console."""
-
-    @property
-    def hub(self) -> TelemetryHub[Snapshot]: ...
-
-    def hello(self) -> HelloMessage: ...
-
-    def get_settings(self) -> Settings: ...
-
-    async def update_settings(self, update: SettingsUpdate) -> Settings:
-        """Apply ``update`` atomically; raise ``core.errors.UserError`` (nothing changed)
-        when it cannot be applied, e.g. the requested model is not installed."""
-        ...
-
-    def health(self) -> Health: ...
-
-    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
-        """Forward one operator message to the loop; cheap, never blocks. ``source``
-        names the control connection it came from (``None``: every connection)."""
-        ...
 
 
 _NO_CLIENT = """<!doctype html><html><head><meta charset="utf-8"><title>Grasp Console</title>

@@ -78,7 +78,7 @@ def bench_backend(
     """The console backend a benchmark drives: simulated devices, no 3-D view, any free
     port; the loop in this process (``in_process``) or in its own (the default of
     ``grasp serve``). ``overrides`` are more config fields."""
-    from server.console import build_console
+    from server.assembly import build_console
     from server.settings import load_config
 
     fields: dict[str, Any] = {

@@ -4,8 +4,8 @@ a scripted run, in the simulation.
 Each setting (hysteresis h, dwell n) runs the same scripted run: ``reaches`` human-like
 reaches (``sim.trajectories.human_trial``, seeded) to random defined objects on the
 simulated arm (MuJoCo renders of the forearm camera), the shipped recognizer, the real
-:class:`~server.control_loop.ControlLoop` and
-:class:`~server.wrist_control.WristControlUnit` (θ = ``threshold``) on a simulated
+:class:`~server.control.loop.ControlLoop` and
+:class:`~server.control.wrist.WristControlUnit` (θ = ``threshold``) on a simulated
 clock at ``rate_hz``, with no operator input. Per setting it reports:
 
 * wrong turns: how often the unit started acting on a target other than the one
@@ -57,8 +57,8 @@ def _one_setting(
     from hardware.config import SimArmConfig
     from hardware.sim_arm import SimArm
     from models.recognizer import load_recognizer
-    from server.control_loop import ControlLoop
-    from server.wrist_control import AutonomyState, WristConfig, WristControlUnit
+    from server.control.loop import ControlLoop
+    from server.control.wrist import AutonomyState, WristConfig, WristControlUnit
     from sim.scene import DEFINED_TARGETS
     from sim.trajectories import N_SEATS, human_trial
 
@@ -143,7 +143,7 @@ def run_autonomy_bench(
     checkpoints: Path | None = None,
     model: ModelName = "bmlp",
 ) -> dict[str, Any]:
-    from server.console import shipped_run_dir
+    from server.assembly import shipped_run_dir
     from server.settings import DEFAULT_CHECKPOINTS
     from sim.scene import DEFINED_TARGETS
 

@@ -119,7 +119,7 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
     """Build, start and serve the console until interrupted. ``demo_login`` prints a
     one-time login URL for the local demo user."""
     from server.app import ServerThread, create_app
-    from server.console import build_console
+    from server.assembly import build_console
     from server.routes.study import attach_study
     from server.study.service import StudyService
 

@@ -1,35 +1,29 @@
 """The running console: devices, recognizer, wrist control unit, control loop, telemetry
-hub, the 3-D view and the web app, started and stopped together.
+hub and the 3-D view, started and stopped together; the web app serves it through the
+:class:`~server.backend.ConsoleBackend` interface.
 
 :class:`Console` is built from ready components (so tests can hand it small devices);
-:func:`build_console` makes them from a :class:`~server.settings.ConsoleConfig`:
-simulated arm or real devices, and the shipped recognizer from ``models/checkpoints/``.
-
-In the demo, :class:`ReachDirector` plays the simulated user: the operator picks a
-target (or starts a scripted run) and the arm performs a human-like reach
-(``sim.trajectories.human_trial``) while the recognizer runs on the rendered forearm
-camera.
+:func:`server.assembly.build_console` makes them from a
+:class:`~server.settings.ConsoleConfig`. The control code it wires (loop, wrist control
+unit, demo director, rates) lives in :mod:`server.control` and needs no HTTP.
 """
 
 from __future__ import annotations
 
 import asyncio
-import collections
 import logging
-import queue
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Protocol
-
-import numpy as np
+from typing import Any
 
 from core.errors import UserError
 from hardware.base import Camera, ServoBus
 from models.estimate import Recognizer
-from server.control_loop import ControlLoop, Tick
+from server.control.director import ReachArm, ReachDirector, TrajectoryFactory, human_reach
+from server.control.loop import ControlLoop, Tick
+from server.control.rates import LoopRates, RateLimits
+from server.control.wrist import InputEvent, WristConfig, WristControlUnit
 from server.protocol import (
     PROTOCOL_VERSION,
     AnyControl,
@@ -40,7 +34,6 @@ from server.protocol import (
     KeyDown,
     KeyUp,
     ModelName,
-    Reach,
     ScriptedRun,
     SelectTarget,
     Settings,
@@ -51,207 +44,21 @@ from server.protocol import (
 )
 from server.settings import ConsoleConfig
 from server.telemetry import NO_REACH, Snapshot, TelemetryHub, snapshot_hub
-from server.wrist_control import InputEvent, WristConfig, WristControlUnit
 
 log = logging.getLogger(__name__)
 
 RecognizerLoader = Callable[[ModelName], Recognizer]
 
+
 #: Where clients load the 3-D view: proxied by the web server (the same origin).
 VISER_PATH = "/viser/"
-
-
-def default_targets() -> list[TargetInfo]:
-    """The defined objects of the simulated scene, class index = position."""
-    from sim.scene import DEFINED_TARGETS
-
-    return [
-        TargetInfo(index=i, name=o.name, grasp_angle_deg=float(o.grasp_angle_deg))
-        for i, o in enumerate(DEFINED_TARGETS)
-    ]
-
-
-# --------------------------------------------------------------------------- the demo user
-
-
-class ReachArm(Protocol):
-    """What the director needs of the simulated arm (``hardware.sim_arm.SimArm``)."""
-
-    def start_reach(self, trajectory: Any) -> None: ...
-
-    @property
-    def reach_active(self) -> bool: ...
-
-
-TrajectoryFactory = Callable[[int, np.random.Generator], Any]
-
-
-def human_reach(target_slot: int, rng: np.random.Generator) -> Any:
-    """A human-like reach to ``target_slot`` from a random seat."""
-    from sim.trajectories import N_SEATS, human_trial
-
-    return human_trial(target_slot, rng, seat=int(rng.integers(N_SEATS)))
-
-
-@dataclass(frozen=True)
-class _Request:
-    targets: tuple[int, ...]  # empty: stop
-
-
-def demo_request_error(msg: SelectTarget | ScriptedRun | StopRun, n_targets: int) -> str | None:
-    """Why a demo request cannot be carried out with ``n_targets`` objects (None: it can)."""
-
-    def check(target: int) -> str | None:
-        if not 0 <= target < n_targets:
-            return f"target {target} does not exist; pick 0..{n_targets - 1}"
-        return None
-
-    if isinstance(msg, SelectTarget):
-        return check(msg.target)
-    if isinstance(msg, ScriptedRun) and msg.targets is not None:
-        if not msg.targets:
-            return "scripted_run targets is empty; give at least one target or omit it"
-        for t in msg.targets:
-            err = check(t)
-            if err:
-                return err
-    return None
-
-
-class ReachDirector:
-    """Turns ``select_target`` / ``scripted_run`` / ``stop_run`` into simulated reaches.
-
-    :meth:`request` is called from the web server (validates, queues, never blocks);
-    :meth:`poll` runs on the control-loop thread after each tick (the simulated arm
-    belongs to that thread): it starts queued reaches and advances a scripted run when
-    the current reach has ended. ``on_reach_start`` resets the recognizer.
-    """
-
-    def __init__(
-        self,
-        arm: ReachArm,
-        targets: Sequence[TargetInfo],
-        *,
-        slot_of_target: Sequence[int],
-        on_reach_start: Callable[[], None],
-        trajectory: TrajectoryFactory = human_reach,
-        seed: int = 0,
-    ) -> None:
-        if len(slot_of_target) != len(targets):
-            raise ValueError("slot_of_target needs one slot per target")
-        self.arm = arm
-        self.targets = list(targets)
-        self.slot_of_target = list(slot_of_target)
-        self.on_reach_start = on_reach_start
-        self.trajectory = trajectory
-        self.seed = int(seed)
-        self.reaches = 0
-        self._requests: queue.SimpleQueue[_Request] = queue.SimpleQueue()
-        self._plan: list[int] = []
-        self._position: int | None = None
-        self._current: int | None = None
-        self._scripted = False
-        self._run_length = 0
-        self._reach = NO_REACH
-        self._traj: tuple[Any, float] | None = None
-
-    def request(self, msg: SelectTarget | ScriptedRun | StopRun) -> str | None:
-        """Queue a demo request; returns an error message when it is invalid."""
-        err = demo_request_error(msg, len(self.targets))
-        if err is not None:
-            return err
-        if isinstance(msg, StopRun):
-            self._requests.put(_Request(()))
-            return None
-        if isinstance(msg, SelectTarget):
-            self._requests.put(_Request((msg.target,)))
-            return None
-        if msg.targets is not None:
-            plan = tuple(msg.targets)
-        else:
-            rng = np.random.default_rng(msg.seed)
-            plan = tuple(int(x) for x in rng.integers(len(self.targets), size=msg.count))
-        log.info("scripted run of %d reaches: %s", len(plan), list(plan))
-        self._requests.put(_Request(plan))
-        return None
-
-    @property
-    def reach(self) -> Reach:
-        return self._reach
-
-    def poll(self) -> Reach:
-        """Advance the demo (control-loop thread); returns the reach status."""
-        new: _Request | None = None
-        while True:
-            try:
-                new = self._requests.get_nowait()
-            except queue.Empty:
-                break
-        if new is not None:
-            if not new.targets:
-                cancel = getattr(self.arm, "cancel_reach", None)
-                if cancel is not None:
-                    cancel()
-            self._plan = list(new.targets)
-            self._scripted = len(new.targets) > 1
-            self._position = None
-            self._current = None
-            if self._plan:
-                self._start_next(interrupt=True)
-        elif self._current is not None and not self.arm.reach_active:
-            if self._plan:
-                self._start_next(interrupt=False)
-            else:
-                self._current = None
-                self._position = None
-        active = self._current is not None and self.arm.reach_active
-        cur = self._current
-        self._reach = Reach(
-            active=active,
-            target=cur,
-            target_name=None if cur is None else self.targets[cur].name,
-            run_position=self._position if self._scripted else None,
-            run_length=self._run_length if self._scripted else None,
-        )
-        return self._reach
-
-    def _start_next(self, *, interrupt: bool) -> None:
-        if interrupt:
-            self._run_length = len(self._plan)
-        target = self._plan.pop(0)
-        self._position = 0 if self._position is None else self._position + 1
-        rng = np.random.default_rng([self.seed, self.reaches])
-        traj = self.trajectory(self.slot_of_target[target], rng)
-        self.reaches += 1
-        self._current = target
-        log.info("reach %d to %s (seed %d)", self.reaches, self.targets[target].name, self.seed)
-        self.arm.start_reach(traj)
-        self._traj = (traj, time.monotonic())
-        self.on_reach_start()
-
-    def forearm_pose(self) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """Where the simulated forearm is (camera position, viewing direction, roll),
-        following the current reach on the wall clock; None before the first reach.
-        Safe from any thread (reads one reference)."""
-        got = self._traj
-        if got is None:
-            return None
-        traj, t0 = got
-        ts = np.asarray(traj.t, float) - float(traj.t[0])
-        t = min(max(time.monotonic() - t0, 0.0), float(ts[-1]))
-        i = int(np.clip(np.searchsorted(ts, t, side="right") - 1, 0, len(ts) - 1))
-        return (
-            np.asarray(traj.position[i], float),
-            np.asarray(traj.forward[i], float),
-            float(traj.roll_deg[i]),
-        )
 
 
 # --------------------------------------------------------------------------- the console
 
 
 class Console:
-    """Implements ``server.app.ConsoleBackend`` over a real :class:`ControlLoop`."""
+    """Implements ``server.backend.ConsoleBackend`` over a real :class:`ControlLoop`."""
 
     def __init__(
         self,
@@ -316,14 +123,17 @@ class Console:
                 trajectory=trajectory,
                 seed=config.seed,
             )
-        self._tick_times: collections.deque[float] = collections.deque(maxlen=91)
         # Keys the deadman released per connection, reported in that connection's next ack
         # (or, with released_in_acks False, taken by take_released: server.loop_process).
         self._released: dict[str, set[str]] = {}
         self.released_in_acks = True
-        # (tick time, overruns so far, frame) of the last ~3 s: health's recent rates.
-        self._recent: collections.deque[tuple[float, int, tuple[str, int] | None]] = (
-            collections.deque(maxlen=max(2, int(3 * config.rate_hz) + 1))
+        self.rates = LoopRates(
+            RateLimits(
+                rate_hz=config.rate_hz,
+                min_rate_fraction=config.health_min_rate_fraction,
+                max_overrun_fraction=config.health_max_overrun_fraction,
+                min_camera_hz=config.health_min_camera_hz,
+            )
         )
         # In-process observers (the study recorder): called on the loop thread after
         # each tick / on the server thread for each control message; must not block.
@@ -347,9 +157,8 @@ class Console:
                     self._released.clear()
         reach = self.director.poll() if self.director is not None else NO_REACH
         s = self._settings
-        self._tick_times.append(tick.t)
         frame = None if tick.frame is None else (tick.frame.source, tick.frame.index)
-        self._recent.append((tick.t, tick.overruns, frame))
+        self.rates.record(tick.t, tick.overruns, frame)
         snap = Snapshot(
             tick=tick,
             class_names=self.class_names,
@@ -505,12 +314,6 @@ class Console:
             out, self._released = self._released, {}
         return out
 
-    def measured_rate_hz(self) -> float:
-        ts = list(self._tick_times)
-        if len(ts) < 2 or ts[-1] <= ts[0]:
-            return 0.0
-        return (len(ts) - 1) / (ts[-1] - ts[0])
-
     def health(self) -> Health:
         stats = self.loop.stats()
         last = self.loop.last_tick
@@ -521,8 +324,8 @@ class Console:
             and bool(stats["bus"]["connected"])
             and bool(stats["bus"]["healthy"])
         )
-        camera_hz = self.camera_rate_hz()
-        warnings = self.rate_warnings(camera_hz)
+        camera_hz = self.rates.camera_hz()
+        warnings = self.rates.warnings(camera_hz)
         if last is None:
             status = "starting"
         elif healthy and not faults and not warnings:
@@ -533,7 +336,7 @@ class Console:
             status=status,  # type: ignore[arg-type]
             protocol_version=PROTOCOL_VERSION,
             uptime_s=self._clock() - self._started_at,
-            loop_rate_hz=self.measured_rate_hz(),
+            loop_rate_hz=self.rates.loop_hz(),
             target_rate_hz=self.config.rate_hz,
             ticks=int(stats["cycles"]),
             overruns=int(stats["overruns"]),
@@ -546,121 +349,3 @@ class Console:
             camera_rate_hz=camera_hz,
             warnings=warnings,
         )
-
-    def camera_rate_hz(self) -> float | None:
-        """New camera frames per second over the recent ticks (None: too few ticks)."""
-        recent = list(self._recent)
-        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 1.0:
-            return None
-        frames = {f for _, _, f in recent[1:] if f is not None}
-        return len(frames) / (recent[-1][0] - recent[0][0])
-
-    def rate_warnings(self, camera_hz: float | None) -> list[str]:
-        """What runs below its configured value (empty before a second of ticks)."""
-        recent = list(self._recent)
-        if len(recent) < 2 or recent[-1][0] - recent[0][0] < 1.0:
-            return []
-        cfg = self.config
-        out: list[str] = []
-        rate = self.measured_rate_hz()
-        floor = cfg.health_min_rate_fraction * cfg.rate_hz
-        if rate < floor:
-            out.append(
-                f"control loop at {rate:.1f} Hz, below {floor:.1f} Hz "
-                f"({cfg.health_min_rate_fraction:.0%} of {cfg.rate_hz:g} Hz)"
-            )
-        ticks = len(recent) - 1
-        over = (recent[-1][1] - recent[0][1]) / ticks
-        if over > cfg.health_max_overrun_fraction:
-            out.append(
-                f"{over:.0%} of recent ticks overran their period "
-                f"(more than {cfg.health_max_overrun_fraction:.0%})"
-            )
-        if camera_hz is not None and camera_hz < cfg.health_min_camera_hz:
-            out.append(f"camera at {camera_hz:.1f} frames/s, below {cfg.health_min_camera_hz:g}")
-        return out
-
-
-# --------------------------------------------------------------------------- building
-
-
-def shipped_run_dir(checkpoints: Path, model: ModelName) -> Path:
-    """The run folder of the shipped ``model``; ``UserError`` when it is not installed."""
-    run_dir = Path(checkpoints) / model
-    if not (run_dir.is_dir() and any(run_dir.iterdir())):
-        raise UserError(
-            f"no trained {model} model in {run_dir}: the shipped checkpoints are missing; "
-            f"train one (grasp train) or pass --checkpoints FOLDER"
-        )
-    return run_dir
-
-
-def recognizer_loader(config: ConsoleConfig) -> RecognizerLoader:
-    """Loads the shipped recognizer for a model name (``UserError`` when missing)."""
-
-    def load(model: ModelName) -> Recognizer:
-        from models.recognizer import load_recognizer
-
-        run_dir = shipped_run_dir(config.checkpoints, model)
-        log.info("loading %s recognizer from %s", model, run_dir)
-        rec: Recognizer = load_recognizer(run_dir, seed=config.seed)
-        return rec
-
-    return load
-
-
-def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Console:
-    """Devices (sim or real), the shipped recognizer and the Viser view, from config.
-
-    ``require_model`` False runs without a recognizer when the shipped model is missing
-    (benchmarks of the transport path); otherwise a missing model is a ``UserError``.
-    """
-    from server.devices import DevicesConfig, build_devices
-
-    loader = recognizer_loader(config)
-    recognizer: Recognizer | None
-    try:
-        recognizer = loader(config.model)  # fails early, before any device is opened
-    except UserError:
-        if require_model:
-            raise
-        log.warning("no shipped %s model: running without a recognizer", config.model)
-        recognizer = None
-    targets = default_targets()
-    devices = build_devices(
-        DevicesConfig(
-            kind=config.devices, sim=config.sim, camera=config.camera, maestro=config.maestro
-        )
-    )
-    targets = [
-        TargetInfo(
-            index=t.index,
-            name=t.name,
-            grasp_angle_deg=devices.grasp_angles.get(t.index, t.grasp_angle_deg),
-        )
-        for t in targets
-    ]
-    slots: list[int] | None = None
-    if devices.sim_arm is not None:
-        perm = list(config.sim.permutation)
-        slots = [perm.index(t.index) for t in targets]
-    console = Console(
-        config,
-        camera=devices.camera,
-        bus=devices.bus,
-        recognizer=recognizer,
-        load_recognizer=loader,
-        targets=targets,
-        arm=devices.sim_arm,
-        slot_of_target=slots,
-    )
-    if config.viser:
-        from server.viser_view import console_view
-
-        director = console.director
-        console.add_view(
-            console_view(
-                console.hub, config, director.forearm_pose if director is not None else None
-            )
-        )
-    return console

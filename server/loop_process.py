@@ -132,7 +132,7 @@ def _loop_main(
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)-7s %(name)s: %(message)s"
     )
-    from server.console import build_console
+    from server.assembly import build_console
 
     # Ctrl-C reaches the whole process group: the web process stops this one in order.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -224,7 +224,7 @@ def _loop_main(
 
 
 class LoopProcess:
-    """The app's backend (``server.app.ConsoleBackend``) over a loop in another process."""
+    """The app's backend (``server.backend.ConsoleBackend``) over a loop in another process."""
 
     def __init__(self, config: ConsoleConfig, *, require_model: bool = True) -> None:
         self.config = config
@@ -421,7 +421,7 @@ class LoopProcess:
                 log.exception("control listener %r failed", listener)
         err: str | None = None
         if isinstance(msg, SelectTarget | ScriptedRun | StopRun):
-            from server.console import demo_request_error
+            from server.control.director import demo_request_error
 
             if not self._demo:
                 err = "reaches are simulated; start the console with --devices sim"

@@ -295,7 +295,7 @@ class _AutonomyLike(Protocol):
 
 
 class TickLike(Protocol):
-    """What the hub reads from a control-loop tick (``server.control_loop.Tick``)."""
+    """What the hub reads from a control-loop tick (``server.control.loop.Tick``)."""
 
     @property
     def index(self) -> int: ...

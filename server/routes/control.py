@@ -13,9 +13,9 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
-from server.app import ConsoleBackend
 from server.auth.deps import AuthDep, SessionCheck, WsController
 from server.auth.service import Auth
+from server.backend import ConsoleBackend
 from server.protocol import (
     MAX_CONTROL_MESSAGE,
     AnyControl,

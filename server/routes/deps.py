@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import Depends, Path
 from starlette.requests import HTTPConnection
 
-from server.app import ConsoleBackend
+from server.backend import ConsoleBackend
 from server.protocol import MAX_INT
 
 

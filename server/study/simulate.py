@@ -5,11 +5,11 @@ schedule (:mod:`server.study.protocol`) under shared and manual control and writ
 Table III analogue. Nothing is a constant: every session time is the sum of what
 happened in the simulation, on a simulated clock:
 
-- the **real control path**: :class:`~server.control_loop.ControlLoop` ticking at
+- the **real control path**: :class:`~server.control.loop.ControlLoop` ticking at
   ``rate_hz`` over a :class:`~hardware.sim_arm.SimArm` (MuJoCo renders of the forearm
   camera at ``image_size``), the recognizer of a trained run (``--run``, or the shipped
   one in ``models/checkpoints/<model>``) and the real
-  :class:`~server.wrist_control.WristControlUnit` (θ = 0.5, 3 s manual override; manual
+  :class:`~server.control.wrist.WristControlUnit` (θ = 0.5, 3 s manual override; manual
   mode is θ = 1). The simulated participant only presses keys (arrows, space) through
   the loop, exactly like the browser does;
 - the **real study store**: each session is started, marked and stopped through
@@ -69,13 +69,13 @@ import numpy as np
 
 from core.errors import UserError
 from models.estimate import Recognizer
+from server.control.wrist import Key
 from server.study.protocol import (
     OBJECTS,
     SESSIONS_PER_PARTICIPANT,
     Action,
     Mode,
 )
-from server.wrist_control import Key
 
 log = logging.getLogger(__name__)
 
@@ -449,9 +449,9 @@ class Simulation:
         return self._arms[key]
 
     def begin_session(self, mode: Mode, permutation: tuple[int, int, int]) -> None:
-        from server.control_loop import ControlLoop
+        from server.control.loop import ControlLoop
+        from server.control.wrist import WristConfig, WristControlUnit
         from server.telemetry import Snapshot
-        from server.wrist_control import WristConfig, WristControlUnit
 
         self.arm = self._arm_for(permutation)
         self.gripper_s = float(self.arm.config.gripper_time_s)
@@ -492,8 +492,8 @@ class Simulation:
         return 0.0 if last is None else float(last.arm.wrist_deg)
 
     def key(self, kind: str, key: str) -> None:
+        from server.control.wrist import InputEvent
         from server.protocol import KeyDown, KeyUp
-        from server.wrist_control import InputEvent
 
         k: Key = "space" if key == "space" else ("left" if key == "left" else "right")
         down = kind == "keydown"
@@ -502,7 +502,7 @@ class Simulation:
         self.recorder.on_control(msg)
 
     def heartbeat(self) -> None:
-        from server.wrist_control import InputEvent
+        from server.control.wrist import InputEvent
 
         self.loop.submit(InputEvent(kind="heartbeat", t=self.clock.now))
 

@@ -41,7 +41,7 @@ def test_serve_runs_until_sigterm_and_stops_cleanly(
     import signal
     import threading
 
-    from server import console as console_mod
+    from server import assembly as console_mod
     from tests.server.conftest import make_console
 
     # A console on fake devices in this process (the product runs the loop in its own

@@ -11,7 +11,7 @@ from websockets.asyncio.client import connect
 
 from core.errors import UserError
 from server.app import ServerThread, create_app
-from server.console import build_console, shipped_run_dir
+from server.assembly import build_console, shipped_run_dir
 from server.protocol import TelemetryMessage
 from server.settings import load_config
 from tests.server.auth.helpers import bearer, login_token, make_auth
@@ -120,8 +120,9 @@ def test_sim_console_with_bayesian_recognizers_and_model_switch(tmp_path: Path) 
     import httpx
 
     from models.recognizer import load_recognizer
-    from server.console import Console, default_targets
-    from server.devices import DevicesConfig, build_devices
+    from server.console import Console
+    from server.control.devices import DevicesConfig, build_devices
+    from server.control.director import default_targets
 
     targets = default_targets()
     names = tuple(t.name for t in targets)

@@ -12,10 +12,10 @@ from hardware.maestro import MaestroBus
 from hardware.opencv_camera import OpenCVCamera
 from hardware.sim_arm import SimArm, slot_class
 from hardware.sim_arm import grasp_angles as sim_grasp_angles
-from server.control_loop import SECTIONS, ControlLoop, Tick
-from server.cycle_timer import CycleTimer
-from server.devices import DevicesConfig, build_devices
-from server.wrist_control import AutonomyState, InputEvent, WristConfig, WristControlUnit
+from server.control.cycle_timer import CycleTimer
+from server.control.devices import DevicesConfig, build_devices
+from server.control.loop import SECTIONS, ControlLoop, Tick
+from server.control.wrist import AutonomyState, InputEvent, WristConfig, WristControlUnit
 from tests.hardware.pty_maestro import PtyMaestro
 from tests.server.loop_fakes import FakeBus, FakeCamera, FakeClock, ScriptedRecognizer
 

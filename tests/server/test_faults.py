@@ -9,8 +9,8 @@ import pytest
 
 from hardware.config import ChannelConfig, MaestroConfig
 from hardware.maestro import MaestroBus
-from server.control_loop import ControlLoop, Tick
-from server.wrist_control import AutonomyState, InputEvent, WristConfig, WristControlUnit
+from server.control.loop import ControlLoop, Tick
+from server.control.wrist import AutonomyState, InputEvent, WristConfig, WristControlUnit
 from tests.hardware.pty_maestro import PtyMaestro
 from tests.server.loop_fakes import FakeBus, FakeCamera, FakeClock, ScriptedRecognizer
 

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from core.errors import UserError
 from models.estimate import Estimate
-from server.wrist_control import (
+from server.control.wrist import (
     AutonomyState,
     InputEvent,
     WristConfig,

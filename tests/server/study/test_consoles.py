@@ -242,7 +242,7 @@ def test_grasp_serve_on_postgresql_holds_a_console_lease(
     import signal
 
     from grasp.cli import main
-    from server import console as console_mod
+    from server import assembly as console_mod
     from server.db import current_revision, head_revision
     from tests.server.conftest import make_console
 

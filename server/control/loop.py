@@ -28,8 +28,8 @@ from typing import Any
 from core.frame import Frame
 from hardware.base import ArmState, Camera, ServoBus, ServoCommand
 from models.estimate import Estimate, Recognizer
-from server.cycle_timer import CycleTimer
-from server.wrist_control import AutonomyStatus, InputEvent, WristControlUnit
+from server.control.cycle_timer import CycleTimer
+from server.control.wrist import AutonomyStatus, InputEvent, WristControlUnit
 
 log = logging.getLogger(__name__)
 
