@@ -21,6 +21,7 @@ import numpy as np
 
 from core.atomic import write_bytes_atomic, write_json_atomic
 from models.decision import DecisionSweep, bin_by_npc
+from models.names import BAYESIAN_KINDS, HEAD_KINDS, display_name
 
 __all__ = [
     "BASELINE_MODELS",
@@ -40,8 +41,8 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = 1
-BAYESIAN_MODELS = ("BMLP", "BGRU")
-BASELINE_MODELS = ("MLP", "GRU")
+BAYESIAN_MODELS = tuple(display_name(k) for k in BAYESIAN_KINDS)
+BASELINE_MODELS = tuple(display_name(k) for k in HEAD_KINDS if k not in BAYESIAN_KINDS)
 MODELS = (*BAYESIAN_MODELS, *BASELINE_MODELS)
 # "High SR" for the decision claim: at least this fraction of the best SR any model
 # reaches on that test set at any threshold.

@@ -12,6 +12,7 @@ from typing import Any
 
 from core.cliargs import HelpFormatter
 from core.errors import UserError
+from server.vocabulary import MODEL_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -44,7 +45,7 @@ def _add_console_flags(p: argparse.ArgumentParser, *, devices: bool) -> None:
         )
     p.add_argument(
         "--model",
-        choices=("bmlp", "bgru"),
+        choices=MODEL_NAMES,
         default=argparse.SUPPRESS,
         help="recognizer (default bmlp)",
     )
@@ -360,7 +361,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--seconds", type=float, default=10.0, help="measuring time per run")
     p.add_argument("--observers", type=int, nargs="+", default=[1, 10], help="client counts")
     p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
-    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--model", choices=MODEL_NAMES, default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_console)
@@ -392,7 +393,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="run the loop as a thread of the web process (the old layout) for comparison",
     )
     p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
-    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--model", choices=MODEL_NAMES, default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_load)
@@ -415,7 +416,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of targets and trajectories")
     p.add_argument("--threshold", type=float, default=0.5, help="θ")
     p.add_argument("--image-size", type=int, dest="image_size", default=224, help="render px")
-    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--model", choices=MODEL_NAMES, default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_autonomy)
@@ -442,7 +443,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="run the loop as a thread of the web process, for comparison",
     )
     p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
-    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
+    p.add_argument("--model", choices=MODEL_NAMES, default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_keys)

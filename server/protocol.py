@@ -21,18 +21,25 @@ with); they are comparable with each other, not with the browser's clock.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, TypeAdapter
-from pydantic_core import PydanticCustomError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+
+from server.vocabulary import (
+    DWELL_FRAMES,
+    HYSTERESIS,
+    SUSPEND_S,
+    THRESHOLD,
+    AutonomyStateName,
+    Hysteresis,
+    Key,
+    Mode,
+    ModelName,
+    SuspendS,
+    Threshold,
+)
 
 PROTOCOL_VERSION = 1
-
-Mode = Literal["shared", "manual"]
-ModelName = Literal["bmlp", "bgru"]
-AutonomyStateName = Literal["active", "holding", "suspended", "blocked"]
-Key = Literal["space", "left", "right"]
 
 
 class _Wire(BaseModel):
@@ -46,21 +53,6 @@ class _Input(_Wire):
     is not a number) and finite numbers only (NaN, ±Infinity and 1e400 are refused)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
-
-
-def _between(lo: float, hi: float, what: str, unit: str = "") -> Callable[[float], float]:
-    """A validator refusing (never clamping) values outside [lo, hi], naming the range."""
-
-    def check(v: float) -> float:
-        if not lo <= v <= hi:
-            raise PydanticCustomError(
-                "out_of_range",
-                "{what} must be between {lo} and {hi}{unit}, got {v}{unit}",
-                {"what": what, "lo": f"{lo:g}", "hi": f"{hi:g}", "unit": unit, "v": f"{v:g}"},
-            )
-        return v
-
-    return check
 
 
 #: Upper bound of every integer a client sends (ids, seeds, targets): SQLite's INTEGER.
@@ -299,21 +291,17 @@ class ControlAck(_Wire):
 class Settings(_Wire):
     """The operator-adjustable settings (``GET``/``PUT /api/settings``)."""
 
-    threshold: float = Field(ge=0.0, le=1.0, description="θ; 1 = pure manual control")
+    threshold: float = THRESHOLD.field(description="θ; 1 = pure manual control")
     mode: Mode
-    suspend_s: float = Field(ge=0.0, le=60.0, description="autonomy pause after manual input")
+    suspend_s: float = SUSPEND_S.field(description="autonomy pause after manual input")
     model: ModelName
-    hysteresis: float = Field(
-        default=0.0,
-        ge=0.0,
-        le=0.5,
+    hysteresis: float = HYSTERESIS.field(
+        0.0,
         description="while acting on a target, keep acting until p < θ − hysteresis "
         "(0: the paper's rule)",
     )
-    dwell_frames: int = Field(
-        default=1,
-        ge=1,
-        le=30,
+    dwell_frames: int = DWELL_FRAMES.field(
+        1,
         description="consecutive frames with p ≥ θ before acting on a target (1: the paper's rule)",
     )
 
@@ -323,18 +311,12 @@ class SettingsUpdate(_Input):
     as a whole (HTTP 422, saying the allowed range) and nothing changes: out-of-range
     numbers are refused, never clamped."""
 
-    threshold: Annotated[float, AfterValidator(_between(0.0, 1.0, "θ"))] | None = Field(
-        default=None, json_schema_extra={"minimum": 0.0, "maximum": 1.0}
-    )
+    threshold: Threshold | None = Field(default=None, json_schema_extra=THRESHOLD.schema())
     mode: Mode | None = None
-    suspend_s: (
-        Annotated[float, AfterValidator(_between(0.0, 60.0, "override hold", " s"))] | None
-    ) = Field(default=None, json_schema_extra={"minimum": 0.0, "maximum": 60.0})
+    suspend_s: SuspendS | None = Field(default=None, json_schema_extra=SUSPEND_S.schema())
     model: ModelName | None = None
-    hysteresis: Annotated[float, AfterValidator(_between(0.0, 0.5, "hysteresis"))] | None = Field(
-        default=None, json_schema_extra={"minimum": 0.0, "maximum": 0.5}
-    )
-    dwell_frames: int | None = Field(default=None, ge=1, le=30)
+    hysteresis: Hysteresis | None = Field(default=None, json_schema_extra=HYSTERESIS.schema())
+    dwell_frames: int | None = DWELL_FRAMES.field(None)
 
 
 class Health(_Wire):

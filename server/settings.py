@@ -35,8 +35,17 @@ from pydantic_settings import (
 
 from core.errors import UserError
 from hardware.config import CameraConfig, MaestroConfig, SimArmConfig
-from server.protocol import Mode, ModelName
 from server.protocol import Settings as WireSettings
+from server.vocabulary import (
+    DWELL_FRAMES,
+    HEARTBEAT_TIMEOUT_S,
+    HYSTERESIS,
+    MANUAL_RATE_DEG_S,
+    SUSPEND_S,
+    THRESHOLD,
+    Mode,
+    ModelName,
+)
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CHECKPOINTS = ROOT / "models" / "checkpoints"
@@ -79,13 +88,17 @@ class ConsoleConfig(BaseSettings):
     devices: Literal["sim", "real"] = "sim"
     model: ModelName = "bmlp"
     checkpoints: Path = Field(DEFAULT_CHECKPOINTS, description="folder of trained models")
-    threshold: float = Field(0.5, ge=0.0, le=1.0, description="θ")
-    mode: Mode = "shared"
-    suspend_s: float = Field(3.0, ge=0.0, le=60.0)
-    manual_rate_deg_s: float = Field(60.0, gt=0.0, le=720.0)
-    heartbeat_timeout_s: float = Field(0.25, gt=0.0, le=5.0)
-    hysteresis: float = Field(0.0, ge=0.0, le=0.5, description="autonomy: keep acting to θ − h")
-    dwell_frames: int = Field(1, ge=1, le=30, description="autonomy: frames ≥ θ before acting")
+    threshold: float = THRESHOLD.field(0.5, description="θ: autonomy acts when p̂ ≥ θ")
+    mode: Mode = Field("shared", description="shared control, or manual (autonomy off)")
+    suspend_s: float = SUSPEND_S.field(3.0, description="autonomy pause after a manual command")
+    manual_rate_deg_s: float = MANUAL_RATE_DEG_S.field(
+        60.0, description="wrist speed while an arrow key is held"
+    )
+    heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S.field(
+        0.25, description="held keys are released when a controller is silent this long"
+    )
+    hysteresis: float = HYSTERESIS.field(0.0, description="autonomy: keep acting to θ − h")
+    dwell_frames: int = DWELL_FRAMES.field(1, description="autonomy: frames ≥ θ before acting")
     rate_hz: float = Field(30.0, gt=0.0, le=240.0, description="control-loop rate")
     max_frame_age_s: float = Field(0.2, gt=0.0, le=5.0, description="older frames block autonomy")
     camera_hz: float = Field(15.0, gt=0.0, le=60.0, description="JPEG stream rate cap")

@@ -48,16 +48,26 @@ from typing import Literal
 from core.errors import UserError
 from hardware.base import ServoCommand
 from models.estimate import Estimate
+from server.vocabulary import (
+    DWELL_FRAMES,
+    GRASP_ANGLE_DEG,
+    HEARTBEAT_TIMEOUT_S,
+    HYSTERESIS,
+    MANUAL_RATE_DEG_S,
+    MODES,
+    SUSPEND_S,
+    THRESHOLD,
+    Key,
+    Mode,
+)
 
 log = logging.getLogger(__name__)
 
-WRIST_MIN_DEG = -90.0
-WRIST_MAX_DEG = 90.0
+WRIST_MIN_DEG = GRASP_ANGLE_DEG.lo
+WRIST_MAX_DEG = GRASP_ANGLE_DEG.hi
 
 EventKind = Literal["keydown", "keyup", "heartbeat", "release_all", "estop", "rearm"]
 EVENT_KINDS: tuple[str, ...] = ("keydown", "keyup", "heartbeat", "release_all", "estop", "rearm")
-Key = Literal["space", "left", "right"]
-Mode = Literal["shared", "manual"]
 
 _ARROW_SIGN: dict[str, float] = {"left": -1.0, "right": 1.0}
 
@@ -123,27 +133,26 @@ class WristConfig:
     dwell_frames: int = 1
 
     def validate(self) -> None:
-        if not (math.isfinite(self.hysteresis) and 0.0 <= self.hysteresis <= 0.5):
-            raise WristConfigError(f"hysteresis must be in [0, 0.5], got {self.hysteresis}")
-        if not (isinstance(self.dwell_frames, int) and 1 <= self.dwell_frames <= 30):
-            raise WristConfigError(f"dwell_frames must be 1..30, got {self.dwell_frames}")
-        if not (math.isfinite(self.threshold) and 0.0 <= self.threshold <= 1.0):
-            raise WristConfigError(f"threshold must be in [0, 1], got {self.threshold}")
-        if not (math.isfinite(self.suspend_s) and 0.0 <= self.suspend_s <= 60.0):
-            raise WristConfigError(f"suspend_s must be in [0, 60] seconds, got {self.suspend_s}")
-        if not (math.isfinite(self.manual_rate_deg_s) and 0.0 < self.manual_rate_deg_s <= 720.0):
-            raise WristConfigError(
-                f"manual_rate_deg_s must be in (0, 720] deg/s, got {self.manual_rate_deg_s}"
-            )
-        if self.mode not in ("shared", "manual"):
+        """Refuse values outside the ranges of ``server.vocabulary`` (the same ones the
+        console configuration and the settings API use)."""
+        if not isinstance(self.dwell_frames, int):
+            raise WristConfigError(f"dwell_frames must be an integer, got {self.dwell_frames!r}")
+        for limit, value in (
+            (HYSTERESIS, self.hysteresis),
+            (DWELL_FRAMES, self.dwell_frames),
+            (THRESHOLD, self.threshold),
+            (SUSPEND_S, self.suspend_s),
+            (MANUAL_RATE_DEG_S, self.manual_rate_deg_s),
+            (HEARTBEAT_TIMEOUT_S, self.heartbeat_timeout_s),
+        ):
+            limit.checked(value, WristConfigError)
+        if self.mode not in MODES:
             raise WristConfigError(f"mode must be 'shared' or 'manual', got {self.mode!r}")
-        if not (math.isfinite(self.heartbeat_timeout_s) and 0.0 < self.heartbeat_timeout_s <= 5.0):
-            raise WristConfigError(
-                f"heartbeat_timeout_s must be in (0, 5] seconds, got {self.heartbeat_timeout_s}"
-            )
         for k, a in self.grasp_angles.items():
-            if not (math.isfinite(a) and WRIST_MIN_DEG <= a <= WRIST_MAX_DEG):
-                raise WristConfigError(f"grasp angle of class {k} must be in [-90, 90], got {a}")
+            GRASP_ANGLE_DEG.checked(
+                a,
+                lambda msg, k=k: WristConfigError(f"class {k}: {msg}"),  # type: ignore[misc]
+            )
 
     @property
     def effective_threshold(self) -> float:

@@ -34,12 +34,10 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
-Mode = Literal["shared", "manual"]
-MODES: tuple[Mode, Mode] = ("shared", "manual")
+from server.vocabulary import MODES, Mode
 
 N_COLUMNS = 3
 ACTIONS_PER_SESSION = 2 * N_COLUMNS

@@ -8,7 +8,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Mode = Literal["shared", "manual"]
+from server.vocabulary import Mode
+
 SessionStatus = Literal["scheduled", "running", "completed", "incomplete", "interrupted", "redone"]
 
 

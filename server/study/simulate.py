@@ -69,13 +69,13 @@ import numpy as np
 
 from core.errors import UserError
 from models.estimate import Recognizer
-from server.control.wrist import Key
 from server.study.protocol import (
     OBJECTS,
     SESSIONS_PER_PARTICIPANT,
     Action,
     Mode,
 )
+from server.vocabulary import MODEL_NAMES, Key
 
 log = logging.getLogger(__name__)
 
@@ -741,7 +741,7 @@ def register_simulate(
     p.add_argument(
         "--checkpoints", type=Path, default=Path("models/checkpoints"), help="shipped models"
     )
-    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp", help="shipped model")
+    p.add_argument("--model", choices=MODEL_NAMES, default="bmlp", help="shipped model")
     p.add_argument(
         "--backbone", type=Path, default=None, help="backbone file the run was trained on"
     )
