@@ -48,7 +48,7 @@ def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Conso
     ``require_model`` False runs without a recognizer when the shipped model is missing
     (benchmarks of the transport path); otherwise a missing model is a ``UserError``.
     """
-    from server.control.devices import DevicesConfig, build_devices
+    from server.control.devices import build_devices
 
     loader = recognizer_loader(config)
     recognizer: Recognizer | None
@@ -60,11 +60,7 @@ def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Conso
         log.warning("no shipped %s model: running without a recognizer", config.model)
         recognizer = None
     targets = default_targets()
-    devices = build_devices(
-        DevicesConfig(
-            kind=config.devices, sim=config.sim, camera=config.camera, maestro=config.maestro
-        )
-    )
+    devices = build_devices(config.devices)
     targets = [
         TargetInfo(
             index=t.index,
@@ -75,7 +71,7 @@ def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Conso
     ]
     slots: list[int] | None = None
     if devices.sim_arm is not None:
-        perm = list(config.sim.permutation)
+        perm = list(config.devices.sim.permutation)
         slots = [perm.index(t.index) for t in targets]
     console = Console(
         config,

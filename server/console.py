@@ -342,7 +342,7 @@ class Console:
             overruns=int(stats["overruns"]),
             devices_healthy=healthy,
             faults=faults,
-            devices=self.config.devices,
+            devices=self.config.devices.kind,
             model=None if self.recognizer is None else self.recognizer.model_name,
             telemetry_clients=self._hub.telemetry_clients,
             camera_clients=self._hub.camera_clients,

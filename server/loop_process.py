@@ -465,7 +465,7 @@ class LoopProcess:
                 overruns=0,
                 devices_healthy=False,
                 faults=[] if self._dead is None else [self._dead],
-                devices=self.config.devices,
+                devices=self.config.devices.kind,
                 model=self.model,
                 telemetry_clients=self._hub.telemetry_clients,
                 camera_clients=self._hub.camera_clients,
@@ -499,6 +499,6 @@ def build_loop_process(config: ConsoleConfig, *, require_model: bool = True) -> 
         from server.viser_view import console_view
 
         lp.add_view(
-            console_view(lp.hub, config, lp.forearm_pose if config.devices == "sim" else None)
+            console_view(lp.hub, config, lp.forearm_pose if config.devices.kind == "sim" else None)
         )
     return lp

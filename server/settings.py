@@ -1,18 +1,24 @@
 """Console configuration: defaults < config file < ``GRASP_*`` environment < CLI flags.
 
+This is the one configuration of the console: the server, the operator settings and,
+nested under ``devices``, the camera and servos (:class:`~server.control.devices.DevicesConfig`).
 The config file is TOML or JSON with the same keys as :class:`ConsoleConfig`, e.g.::
 
     host = "127.0.0.1"
     port = 8000
-    devices = "real"
     threshold = 0.6
-    [camera]
+    [devices]
+    kind = "real"
+    grasp_angles = { 0 = 0.0, 1 = 45.0, 2 = 90.0 }
+    [devices.camera]
     source = 0
-    [maestro]
+    [devices.maestro]
     port = "/dev/ttyACM0"
 
-Environment variables use the prefix ``GRASP_`` and ``__`` for nesting
-(``GRASP_PORT=9000``, ``GRASP_MAESTRO__PORT=/dev/ttyACM1``).
+``devices = "real"`` is short for ``[devices] kind = "real"``. Environment variables use
+the prefix ``GRASP_`` and ``__`` for nesting (``GRASP_PORT=9000``,
+``GRASP_DEVICES__KIND=real``, ``GRASP_DEVICES__MAESTRO__PORT=/dev/ttyACM1``).
+docs/console.md lists every setting.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ import tomllib
 from collections.abc import Mapping
 from contextvars import ContextVar
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import Field, ValidationError, model_validator
 from pydantic.fields import FieldInfo
@@ -34,7 +40,7 @@ from pydantic_settings import (
 )
 
 from core.errors import UserError
-from hardware.config import CameraConfig, MaestroConfig, SimArmConfig
+from server.control.devices import DevicesConfig
 from server.protocol import Settings as WireSettings
 from server.vocabulary import (
     DWELL_FRAMES,
@@ -85,8 +91,11 @@ class ConsoleConfig(BaseSettings):
     loop_nice: int = Field(
         -5, ge=-20, le=19, description="niceness change of the loop process (needs privilege)"
     )
-    devices: Literal["sim", "real"] = "sim"
-    model: ModelName = "bmlp"
+    devices: DevicesConfig = Field(
+        DevicesConfig(),
+        description="camera and servos, simulated or real (server/control/devices.py)",
+    )
+    model: ModelName = Field("bmlp", description="recognizer the loop runs (a shipped model)")
     checkpoints: Path = Field(DEFAULT_CHECKPOINTS, description="folder of trained models")
     threshold: float = THRESHOLD.field(0.5, description="θ: autonomy acts when p̂ ≥ θ")
     mode: Mode = Field("shared", description="shared control, or manual (autonomy off)")
@@ -102,7 +111,7 @@ class ConsoleConfig(BaseSettings):
     rate_hz: float = Field(30.0, gt=0.0, le=240.0, description="control-loop rate")
     max_frame_age_s: float = Field(0.2, gt=0.0, le=5.0, description="older frames block autonomy")
     camera_hz: float = Field(15.0, gt=0.0, le=60.0, description="JPEG stream rate cap")
-    jpeg_quality: int = Field(80, ge=10, le=100)
+    jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of the camera stream")
     viser_hz: float = Field(20.0, gt=0.0, le=60.0, description="3-D view update rate cap")
     health_min_rate_fraction: float = Field(
         0.9, ge=0.0, le=1.0, description="health warns below this fraction of rate_hz"
@@ -123,10 +132,7 @@ class ConsoleConfig(BaseSettings):
     insecure_remote: bool = Field(
         False, description="allow a non-loopback bind without TLS (passwords in clear text)"
     )
-    seed: int = 0
-    camera: CameraConfig = CameraConfig()
-    maestro: MaestroConfig = MaestroConfig()
-    sim: SimArmConfig = SimArmConfig()
+    seed: int = Field(0, ge=0, description="seed of the MC-dropout masks and the demo reaches")
 
     @classmethod
     def settings_customise_sources(
@@ -197,6 +203,18 @@ def read_config_file(path: Path) -> dict[str, Any]:
     return data
 
 
+#: Device tables that used to sit at the top level of the config file.
+_MOVED_UNDER_DEVICES = ("camera", "maestro", "sim", "grasp_angles")
+
+
+def _kind_as_table(data: dict[str, Any]) -> dict[str, Any]:
+    """``devices = "real"`` as ``{"devices": {"kind": "real"}}``, so that it merges with
+    device settings from the other sources instead of replacing them."""
+    if isinstance(data.get("devices"), str):
+        return {**data, "devices": {"kind": data["devices"]}}
+    return data
+
+
 def load_config(
     path: Path | None = None, overrides: Mapping[str, Any] | None = None
 ) -> ConsoleConfig:
@@ -206,8 +224,15 @@ def load_config(
     if data is not None:
         unknown = sorted(set(data) - set(ConsoleConfig.model_fields))
         if unknown:
-            raise UserError(f"config file {path}: unknown setting(s) {', '.join(unknown)}")
-    flags = {k: v for k, v in (overrides or {}).items() if v is not None}
+            moved = [k for k in unknown if k in _MOVED_UNDER_DEVICES]
+            hint = (
+                f"; {', '.join(moved)} now go(es) under [devices] (e.g. [devices.{moved[0]}])"
+                if moved
+                else ""
+            )
+            raise UserError(f"config file {path}: unknown setting(s) {', '.join(unknown)}{hint}")
+        data = _kind_as_table(data)
+    flags = _kind_as_table({k: v for k, v in (overrides or {}).items() if v is not None})
     token = _config_file.set(data)
     try:
         return ConsoleConfig(**flags)

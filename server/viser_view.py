@@ -351,7 +351,7 @@ def console_view(
         host="127.0.0.1",  # never exposed: clients go through /viser/
         port=config.viser_port,
         rate_hz=config.viser_hz,
-        permutation=tuple(config.sim.permutation),
-        undefined=config.sim.undefined,
+        permutation=tuple(config.devices.sim.permutation),
+        undefined=config.devices.sim.undefined,
         pose=pose,
     )

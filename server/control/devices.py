@@ -1,65 +1,61 @@
-"""Build the camera and servo bus the control loop drives, real or simulated, from config.
-
-``DevicesConfig`` is pydantic-settings: values come from keyword arguments, a JSON file
-(``DevicesConfig.from_file``) and environment variables such as
-``GRASP_DEVICE_KIND=real`` or ``GRASP_DEVICE_MAESTRO__PORT=/dev/ttyACM1``.
+"""Build the camera and servo bus the control loop drives, real or simulated, from the
+``devices`` table of the console configuration (:class:`DevicesConfig`, nested in
+``server.settings.ConsoleConfig``: ``[devices]`` in the config file,
+``GRASP_DEVICES__MAESTRO__PORT=/dev/ttyACM1`` in the environment, ``--devices real`` on the
+command line).
 """
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import ValidationError
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from core.errors import UserError
-from hardware.base import Camera, ServoBus
 from hardware.config import CameraConfig, MaestroConfig, SimArmConfig
-from hardware.maestro import MaestroBus
-from hardware.opencv_camera import OpenCVCamera
-from hardware.sim_arm import SimArm
-from hardware.sim_arm import grasp_angles as sim_grasp_angles
+from server.vocabulary import GRASP_ANGLE_DEG
+
+if TYPE_CHECKING:  # the drivers import OpenCV, MuJoCo and pyserial: only when building
+    from hardware.base import Camera, ServoBus
+    from hardware.sim_arm import SimArm
+
+DeviceKind = Literal["sim", "real"]
 
 
-class DevicesConfig(BaseSettings):
-    model_config = SettingsConfigDict(
-        env_prefix="GRASP_DEVICE_", env_nested_delimiter="__", extra="forbid", frozen=True
+class DevicesConfig(BaseModel):
+    """Which devices the console drives and how they are set up. A bare string is the
+    kind alone (``devices = "real"``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: DeviceKind = Field(default="sim", description="simulated arm, or real camera and servos")
+    sim: SimArmConfig = Field(default=SimArmConfig(), description="the simulated arm (kind sim)")
+    camera: CameraConfig = Field(
+        default=CameraConfig(), description="the OpenCV camera (kind real)"
+    )
+    maestro: MaestroConfig = Field(
+        default=MaestroConfig(), description="the servo controller (real)"
+    )
+    grasp_angles: dict[int, float] | None = Field(
+        default=None,
+        description="class index → wrist angle in degrees; default: the defined targets' "
+        "predefined angles",
     )
 
-    kind: Literal["sim", "real"] = "sim"
-    sim: SimArmConfig = SimArmConfig()
-    camera: CameraConfig = CameraConfig()
-    maestro: MaestroConfig = MaestroConfig()
-    #: class index → wrist angle; default: the defined targets' predefined angles
-    grasp_angles: dict[int, float] | None = None
-
+    @model_validator(mode="before")
     @classmethod
-    def from_file(cls, path: Path, **overrides: Any) -> DevicesConfig:
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError as e:
-            raise UserError(f"device config {path} not found; check the path") from e
-        except (OSError, json.JSONDecodeError) as e:
-            raise UserError(f"device config {path} is not readable JSON: {e}") from e
-        if not isinstance(data, dict):
-            raise UserError(f"device config {path} must hold a JSON object")
-        data.update(overrides)
-        return cls.parse(data, source=str(path))
+    def _kind_alone(cls, data: Any) -> Any:
+        return {"kind": data} if isinstance(data, str) else data
 
+    @field_validator("grasp_angles")
     @classmethod
-    def parse(cls, data: dict[str, Any], *, source: str = "device config") -> DevicesConfig:
-        try:
-            return cls(**data)
-        except ValidationError as e:
-            err = e.errors()[0]
-            where = ".".join(str(x) for x in err["loc"]) or "(top level)"
-            raise UserError(f"{source}: {where}: {err['msg']}") from e
+    def _angles_in_range(cls, v: dict[int, float] | None) -> dict[int, float] | None:
+        for k, a in (v or {}).items():
+            if not GRASP_ANGLE_DEG.contains(a):
+                raise ValueError(f"class {k}: {GRASP_ANGLE_DEG.message(a)}")
+        return v
 
 
 @dataclass
@@ -76,6 +72,11 @@ def build_devices(
     config: DevicesConfig | None = None, *, clock: Callable[[], float] = time.monotonic
 ) -> Devices:
     """Construct (not connect) the devices; the control loop connects them in its thread."""
+    from hardware.maestro import MaestroBus
+    from hardware.opencv_camera import OpenCVCamera
+    from hardware.sim_arm import SimArm
+    from hardware.sim_arm import grasp_angles as sim_grasp_angles
+
     cfg = config or DevicesConfig()
     angles = dict(cfg.grasp_angles) if cfg.grasp_angles is not None else sim_grasp_angles()
     if cfg.kind == "sim":

@@ -121,7 +121,7 @@ def test_sim_console_with_bayesian_recognizers_and_model_switch(tmp_path: Path) 
 
     from models.recognizer import load_recognizer
     from server.console import Console
-    from server.control.devices import DevicesConfig, build_devices
+    from server.control.devices import build_devices
     from server.control.director import default_targets
 
     targets = default_targets()
@@ -132,7 +132,7 @@ def test_sim_console_with_bayesian_recognizers_and_model_switch(tmp_path: Path) 
         return load_recognizer(runs[model], backbone=_GridBackbone(), T=20, seed=0)
 
     cfg = load_config(None, {"viser": False, "checkpoints": tmp_path})
-    devices = build_devices(DevicesConfig(kind="sim", sim=cfg.sim))
+    devices = build_devices(cfg.devices)
     console = Console(
         cfg,
         camera=devices.camera,

@@ -16,6 +16,7 @@ from server.control.cycle_timer import CycleTimer
 from server.control.devices import DevicesConfig, build_devices
 from server.control.loop import SECTIONS, ControlLoop, Tick
 from server.control.wrist import AutonomyState, InputEvent, WristConfig, WristControlUnit
+from server.settings import load_config
 from tests.hardware.pty_maestro import PtyMaestro
 from tests.server.loop_fakes import FakeBus, FakeCamera, FakeClock, ScriptedRecognizer
 
@@ -166,10 +167,12 @@ def test_cycle_timer_sections_and_stats() -> None:
 
 # -- devices from config ----------------------------------------------------------------------
 def test_devices_from_config_real_and_sim(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("GRASP_DEVICE_MAESTRO__PORT", str(tmp_path / "ttyFromEnv"))
-    cfg_file = tmp_path / "devices.json"
-    cfg_file.write_text(json.dumps({"kind": "real", "camera": {"source": "clip.avi", "fps": 25}}))
-    cfg = DevicesConfig.from_file(cfg_file)
+    monkeypatch.setenv("GRASP_DEVICES__MAESTRO__PORT", str(tmp_path / "ttyFromEnv"))
+    cfg_file = tmp_path / "console.json"
+    cfg_file.write_text(
+        json.dumps({"devices": {"kind": "real", "camera": {"source": "clip.avi", "fps": 25}}})
+    )
+    cfg = load_config(cfg_file).devices
     devs = build_devices(cfg)
     assert isinstance(devs.bus, MaestroBus) and isinstance(devs.camera, OpenCVCamera)
     assert devs.bus.config.port.endswith("ttyFromEnv") and devs.rate_hz == 25.0
@@ -180,15 +183,32 @@ def test_devices_from_config_real_and_sim(tmp_path: Path, monkeypatch: pytest.Mo
 
 
 def test_bad_device_config_is_a_user_error(tmp_path: Path) -> None:
+    def load(devices: object) -> None:
+        (tmp_path / "c.json").write_text(json.dumps({"devices": devices}))
+        load_config(tmp_path / "c.json")
+
     with pytest.raises(UserError, match="kind"):
-        DevicesConfig.parse({"kind": "robot"})
+        load({"kind": "robot"})
     with pytest.raises(UserError, match="gripper"):
-        DevicesConfig.parse({"maestro": {"wrist": {"channel": 1}, "gripper": {"channel": 1}}})
+        load({"maestro": {"wrist": {"channel": 1}, "gripper": {"channel": 1}}})
+    with pytest.raises(UserError, match="class 2: grasp angle must be between -90"):
+        load({"grasp_angles": {"2": 120}})
     with pytest.raises(UserError, match="not found"):
-        DevicesConfig.from_file(tmp_path / "none.json")
+        load_config(tmp_path / "none.json")
     (tmp_path / "bad.json").write_text("{")
     with pytest.raises(UserError, match="JSON"):
-        DevicesConfig.from_file(tmp_path / "bad.json")
+        load_config(tmp_path / "bad.json")
+    (tmp_path / "old.toml").write_text('[maestro]\nport = "/dev/ttyACM1"\n')
+    with pytest.raises(UserError, match=r"maestro now go\(es\) under \[devices\]"):
+        load_config(tmp_path / "old.toml")
+
+
+def test_device_flag_keeps_device_settings_from_the_environment(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setenv("GRASP_DEVICES__MAESTRO__PORT", "/dev/ttyACM7")
+    cfg = load_config(None, {"devices": "real"})
+    assert cfg.devices.kind == "real" and cfg.devices.maestro.port == "/dev/ttyACM7"
 
 
 def test_real_devices_drive_a_pty_maestro(tmp_path: Path) -> None:

@@ -78,7 +78,9 @@ def sim_console(web_dist: Path, db_dir: Path) -> Iterator[tuple[Any, str, str]]:
     from server.settings import ConsoleConfig
 
     sim_cfg = SimArmConfig(width=96, height=96, permutation=(3, 1, 0, 2))
-    cfg = ConsoleConfig.model_validate({"viser": False, "rate_hz": 30.0, "sim": sim_cfg})
+    cfg = ConsoleConfig.model_validate(
+        {"viser": False, "rate_hz": 30.0, "devices": {"sim": sim_cfg}}
+    )
     arm = SimArm(sim_cfg)
     targets = default_targets()
     names = tuple(t.name for t in targets)
