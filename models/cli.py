@@ -35,8 +35,9 @@ def _check_data(root: Path) -> None:
 def _train(args: argparse.Namespace) -> int:
     from core.atomic import atomic_dir, prepare_output_dir
     from models.checkpoint import RunConfig, save_run
+    from models.feature_set import load_feature_set
     from models.recognizer import BayesianRecognizer
-    from models.train import TrainConfig, load_feature_set, train_head
+    from models.train import TrainConfig, train_head
 
     out = prepare_output_dir(args.out, overwrite=args.overwrite)
     _check_data(args.data)
@@ -142,8 +143,8 @@ def _data_uncertainty_stats(du: np.ndarray, evident: np.ndarray | None) -> dict[
 
 
 def _register_train(sub: Any) -> None:
+    from models.feature_set import EXTRA_INPUTS
     from models.heads import HEAD_KINDS
-    from models.train import EXTRA_INPUTS
 
     p = sub.add_parser(
         "train",
@@ -190,8 +191,8 @@ def _register_train(sub: Any) -> None:
 def _calibrate(args: argparse.Namespace) -> int:
     from models.calibration import fit_calibrator
     from models.checkpoint import load_config, save_calibrator
+    from models.feature_set import load_feature_set
     from models.recognizer import load_recognizer
-    from models.train import load_feature_set
 
     config = load_config(args.run)
     if not config.head.bayesian:
@@ -321,9 +322,9 @@ def _register_predict(sub: Any) -> None:
 # --------------------------------------------------------------------------- evaluate
 def _evaluate(args: argparse.Namespace) -> int:
     from models.checkpoint import load_config
+    from models.feature_set import load_feature_set
     from models.metrics import accuracy, calibration_errors
     from models.recognizer import load_recognizer
-    from models.train import load_feature_set
 
     config = load_config(args.run)
     _check_data(args.data)

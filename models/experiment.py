@@ -661,7 +661,8 @@ def run_experiment(
     # 2. backbone features (cached beside the dataset by models.features)
     stages.set_postfix_str("features")
     t0 = time.perf_counter()
-    from models.train import FeatureSet, TrainConfig, load_feature_set, train_head
+    from models.feature_set import FeatureSet, load_feature_set
+    from models.train import TrainConfig, train_head
 
     feature_sets: dict[tuple[str, tuple[str, ...]], FeatureSet] = {}
 

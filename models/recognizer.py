@@ -34,8 +34,8 @@ from core.frame import Frame
 from models.calibration import FastCalibrator
 from models.checkpoint import CheckpointError, Run, load_run
 from models.estimate import Estimate
+from models.feature_set import FeatureSet, extra_from_meta
 from models.mc import MCSampler
-from models.train import FeatureSet, extra_from_meta
 from models.uncertainty import Measures, summarize
 
 log = logging.getLogger(__name__)

@@ -8,8 +8,9 @@ out with T Monte-Carlo samples as the recognizer does.
 import numpy as np
 import pytest
 
+from models.feature_set import FeatureSet
 from models.mc import MCSampler
-from models.train import FeatureSet, TrainConfig, train_head
+from models.train import TrainConfig, train_head
 from models.uncertainty import summarize
 
 
@@ -53,7 +54,7 @@ def test_artifacts_raise_data_uncertainty_on_rendered_frames(tmp_path) -> None:
     get a clearly higher data uncertainty than clean evident frames (measured: 1.9× and
     2.3×)."""
     from models.backbone import Backbone
-    from models.train import load_feature_set
+    from models.feature_set import load_feature_set
     from sim.dataset import generate, load_split
     from sim.presets import get_preset
 

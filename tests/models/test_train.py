@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 import torch
 
+from models.feature_set import FeatureSet, extra_from_meta
 from models.mc import MCSampler
-from models.train import FeatureSet, TrainConfig, extra_from_meta, score, train_head
+from models.train import TrainConfig, score, train_head
 from models.uncertainty import summarize
 
 K, D = 4, 16
@@ -187,7 +188,7 @@ def test_load_feature_set_reads_dataset_splits(tmp_path, monkeypatch) -> None:
     import models.features
     import sim.dataset
     from core.errors import UserError
-    from models.train import load_feature_set
+    from models.feature_set import load_feature_set
 
     n = 7
     labels = {
