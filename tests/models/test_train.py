@@ -120,7 +120,7 @@ def test_cli_train_calibrate_predict(tmp_path, monkeypatch, capsys) -> None:
     from PIL import Image
 
     import models.cli as mcli
-    import models.train as mtrain
+    import models.feature_set as mtrain
     from grasp.cli import main
     from tests.models.test_recognizer import FakeBackbone
 
