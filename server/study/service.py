@@ -1,7 +1,8 @@
 """The study service: participants, the session state machine and crash-safe recording.
 
-Every write goes through one writer thread (:class:`_Writer`) that owns the database
-writes, so events get gap-free sequence numbers in the order they happened.
+Every write goes through one writer thread (:class:`~server.study.writer.StudyWriter`)
+that owns the database writes, so events get gap-free sequence numbers in the order they
+happened.
 
 - Acknowledged operations (start, mark, undo, stop, counting error, note, resume, redo,
   participant edits) submit a
@@ -39,17 +40,12 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
-import queue
 import threading
 import time
 import uuid
-import zlib
-from collections.abc import Callable, Sequence
-from concurrent.futures import Future
-from dataclasses import dataclass, field
-from typing import Any, TypeVar
+from collections.abc import Callable
+from typing import Any
 
-import numpy as np
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
@@ -58,10 +54,15 @@ from server.db import Database
 from server.db_models import utcnow
 from server.study import schemas
 from server.study.consoles import ConsoleLease, session_owner
+from server.study.events import (
+    RunningSession,
+    default_seed,
+    live_events,
+    redo_start_number,
+)
 from server.study.models import Participant, SessionEvent, StudySession
 from server.study.protocol import (
     ACTIONS_PER_SESSION,
-    START_NUMBER_RANGE,
     counting_sequence,
     first_mode,
     near_row_objects,
@@ -69,15 +70,10 @@ from server.study.protocol import (
     session_actions,
 )
 from server.study.stats import SessionTime, results
+from server.study.writer import StudyWriter
 
 log = logging.getLogger(__name__)
 
-T = TypeVar("T")
-
-#: How long an acknowledged operation waits for its commit before failing.
-ACK_TIMEOUT_S = 30.0
-#: Most queued telemetry events committed in one transaction.
-BATCH = 256
 #: Session states a redo accepts.
 REDOABLE: tuple[str, ...] = ("interrupted", "incomplete", "completed")
 
@@ -88,163 +84,6 @@ class NotFound(UserError):
 
 class Conflict(UserError):
     """An operation not allowed in the current state (HTTP 409)."""
-
-
-@dataclass
-class _Job:
-    fn: Callable[[Session], Any]
-    future: Future[Any] | None  # None: fire-and-forget telemetry
-
-
-class _Writer:
-    """One thread that runs every write job in order and commits it."""
-
-    def __init__(self, db: Database) -> None:
-        self.db = db
-        self._q: queue.SimpleQueue[_Job | None] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name="study-writer", daemon=True)
-        self._closed = False
-        self.dropped = 0
-        self._thread.start()
-
-    def call(self, fn: Callable[[Session], T], timeout: float = ACK_TIMEOUT_S) -> T:
-        """Run ``fn`` in a transaction on the writer thread; return once committed."""
-        if self._closed:
-            raise RuntimeError("the study store is closed")
-        fut: Future[T] = Future()
-        self._q.put(_Job(fn, fut))
-        return fut.result(timeout)
-
-    def put(self, fn: Callable[[Session], Any]) -> None:
-        """Queue ``fn`` without waiting (telemetry)."""
-        if not self._closed:
-            self._q.put(_Job(fn, None))
-
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self._q.put(None)
-            self._thread.join(10)
-
-    def _run(self) -> None:
-        while True:
-            job = self._q.get()
-            if job is None:
-                return
-            if job.future is not None:
-                self._one(job)
-                continue
-            batch = [job]
-            stop = False
-            nxt: _Job | None = None
-            while len(batch) < BATCH:
-                try:
-                    got = self._q.get_nowait()
-                except queue.Empty:
-                    break
-                if got is None:
-                    stop = True
-                    break
-                if got.future is not None:
-                    nxt = got
-                    break
-                batch.append(got)
-            self._batch(batch)
-            if nxt is not None:
-                self._one(nxt)
-            if stop:
-                return
-
-    def _one(self, job: _Job) -> None:
-        assert job.future is not None
-        if not job.future.set_running_or_notify_cancel():
-            return
-        try:
-            with self.db.session() as s:
-                out = job.fn(s)
-        except BaseException as e:
-            job.future.set_exception(e)
-        else:
-            job.future.set_result(out)
-
-    def _batch(self, jobs: list[_Job]) -> None:
-        try:
-            with self.db.session() as s:
-                for j in jobs:
-                    j.fn(s)
-        except Exception:
-            self.dropped += len(jobs)
-            log.exception("recording %d telemetry events failed", len(jobs))
-
-
-@dataclass
-class _Running:
-    session_id: int
-    participant_id: int
-    t0: float  # service clock at start/resume
-    offset: float  # session time already elapsed before t0 (resume)
-    seq: int  # next event sequence number
-    mode: str
-    mark_times: list[float] = field(default_factory=list)  # live marks' session times
-    # (seq, kind) of the live marks and counting errors, newest last: what undo cancels
-    undoable: list[tuple[int, str]] = field(default_factory=list)
-    closed: bool = False  # set on the writer thread by the stop job
-
-    @property
-    def marks(self) -> int:
-        return len(self.mark_times)
-
-    @property
-    def last_mark_t(self) -> float:
-        return self.mark_times[-1] if self.mark_times else 0.0
-
-
-#: Event kinds an undo can cancel.
-UNDOABLE: tuple[str, ...] = ("mark", "counting_error")
-
-
-@dataclass(frozen=True)
-class LiveEvents:
-    """A session's marks and counting errors with the undone ones left out, and the
-    newest note of each counting error."""
-
-    marks: list[SessionEvent]
-    errors: list[SessionEvent]
-    notes: dict[int, str]
-
-    @property
-    def undoable(self) -> list[tuple[int, str]]:
-        both = sorted([*self.marks, *self.errors], key=lambda e: e.seq)
-        return [(e.seq, e.kind) for e in both]
-
-
-def live_events(events: Sequence[SessionEvent]) -> LiveEvents:
-    """Replay ``events`` (in ``seq`` order): undo events cancel the event they name."""
-    undone = {
-        int(e.data["undoes"])
-        for e in events
-        if e.kind == "undo" and isinstance(e.data.get("undoes"), int)
-    }
-    marks = [e for e in events if e.kind == "mark" and e.seq not in undone]
-    errors = [e for e in events if e.kind == "counting_error" and e.seq not in undone]
-    notes = {e.seq: str(e.data.get("note", "")) for e in errors}
-    for e in events:
-        target = e.data.get("for_seq") if e.kind == "note" else None
-        if isinstance(target, int) and target in notes:
-            notes[target] = str(e.data.get("note", ""))
-    return LiveEvents(marks, errors, notes)
-
-
-def default_seed(code: str) -> int:
-    """The seed of a participant created without one (recorded in the row)."""
-    return zlib.crc32(code.encode()) & 0x7FFFFFFF
-
-
-def redo_start_number(seed: int, index: int, ordinal: int, attempt: int) -> int:
-    """A fresh dual-task start number for attempt ``attempt`` of a schedule slot."""
-    lo, hi = START_NUMBER_RANGE
-    rng = np.random.default_rng([seed, index, ordinal, attempt, 1])
-    return int(rng.integers(lo, hi + 1))
 
 
 class StudyService:
@@ -261,7 +100,7 @@ class StudyService:
         self.db = db
         self._clock = clock
         self._lock = threading.Lock()
-        self._running: _Running | None = None
+        self._running: RunningSession | None = None
         self.on_session_start = on_session_start
         #: this console's token, recorded in the start/resume events of its sessions
         self.console = uuid.uuid4().hex
@@ -271,7 +110,7 @@ class StudyService:
         if recover:
             self.lease = ConsoleLease(db, self.console)
             self.lease.acquire()
-        self._writer = _Writer(db)
+        self._writer = StudyWriter(db)
         try:
             self.recovered = self.recover() if recover else []
         except BaseException:
@@ -469,11 +308,13 @@ class StudyService:
         r = self._running
         return None if r is None else r.offset + (self._clock() - r.t0)
 
-    def _event(self, s: Session, r: _Running, kind: str, t: float, data: dict[str, Any]) -> None:
+    def _event(
+        self, s: Session, r: RunningSession, kind: str, t: float, data: dict[str, Any]
+    ) -> None:
         s.add(SessionEvent(session_id=r.session_id, seq=r.seq, t=t, kind=kind, data=data))
         r.seq += 1
 
-    def _require_running(self, sid: int) -> _Running:
+    def _require_running(self, sid: int) -> RunningSession:
         r = self._running
         if r is None or r.session_id != sid:
             with self.db.session() as s:
@@ -492,7 +333,7 @@ class StudyService:
             now = self._clock()
             orphaned: list[int] = []
 
-            def job(s: Session) -> _Running | None:
+            def job(s: Session) -> RunningSession | None:
                 # the row lock makes a participant's starts on several consoles take turns
                 p = s.get(Participant, participant_id, with_for_update=True)
                 if p is None:
@@ -524,7 +365,7 @@ class StudyService:
                     raise Conflict(f"participant {p.code} has no scheduled session left")
                 row.status = "running"
                 row.started_at = utcnow()
-                r = _Running(row.id, participant_id, now, 0.0, 0, row.mode)
+                r = RunningSession(row.id, participant_id, now, 0.0, 0, row.mode)
                 self._event(
                     s,
                     r,
@@ -690,7 +531,7 @@ class StudyService:
                 raise Conflict(f"session {self._running.session_id} is running; stop it first")
             now = self._clock()
 
-            def job(s: Session) -> _Running:
+            def job(s: Session) -> RunningSession:
                 row = s.get(StudySession, sid, with_for_update=True)
                 if row is None:
                     raise NotFound(f"session {sid} does not exist")
@@ -703,7 +544,7 @@ class StudyService:
                 ).all()
                 offset = max((e.t for e in evs), default=0.0)
                 live = live_events(evs)
-                r = _Running(
+                r = RunningSession(
                     sid,
                     row.participant_id,
                     now,
