@@ -7,15 +7,19 @@ tests. The routes depend on this module, never on ``server.app``.
 
 from __future__ import annotations
 
-from typing import Protocol
+from collections.abc import Iterable, Sequence
+from typing import Any, Protocol
 
 from server.protocol import (
+    PROTOCOL_VERSION,
     AnyControl,
     ControlAck,
     Health,
     HelloMessage,
     Settings,
     SettingsUpdate,
+    TargetInfo,
+    ViewPreset,
 )
 from server.telemetry import Snapshot, TelemetryHub
 
@@ -41,3 +45,33 @@ class ConsoleBackend(Protocol):
         """Forward one operator message to the loop; cheap, never blocks. ``source``
         names the control connection it came from (``None``: every connection)."""
         ...
+
+
+def hello_message(
+    *,
+    class_names: Sequence[str],
+    targets: Sequence[TargetInfo],
+    settings: Settings,
+    rate_hz: float,
+    viser_url: str | None,
+    viser_port: int | None,
+    views: Iterable[Any],
+) -> HelloMessage:
+    """The ``hello`` every backend sends first: the 3-D views' ``camera_presets``
+    (name → (position, look_at)) become the page's view presets."""
+    return HelloMessage(
+        type="hello",
+        protocol_version=PROTOCOL_VERSION,
+        class_names=list(class_names),
+        targets=list(targets),
+        settings=settings,
+        rate_hz=rate_hz,
+        viser_url=viser_url,
+        viser_port=viser_port,
+        camera=True,
+        view_presets=[
+            ViewPreset(name=name, position=list(pos), look_at=list(at))
+            for v in views
+            for name, (pos, at) in getattr(v, "camera_presets", {}).items()
+        ],
+    )

@@ -20,6 +20,7 @@ from typing import Any
 from core.errors import UserError
 from hardware.base import Camera, ServoBus
 from models.estimate import Recognizer
+from server.backend import hello_message
 from server.control.director import ReachArm, ReachDirector, TrajectoryFactory, human_reach
 from server.control.loop import ControlLoop, Tick
 from server.control.rates import LoopRates, RateLimits
@@ -40,7 +41,6 @@ from server.protocol import (
     SettingsUpdate,
     StopRun,
     TargetInfo,
-    ViewPreset,
 )
 from server.settings import ConsoleConfig
 from server.telemetry import NO_REACH, Snapshot, TelemetryHub, snapshot_hub
@@ -206,21 +206,14 @@ class Console:
         return self._hub
 
     def hello(self) -> HelloMessage:
-        return HelloMessage(
-            type="hello",
-            protocol_version=PROTOCOL_VERSION,
-            class_names=list(self.class_names),
+        return hello_message(
+            class_names=self.class_names,
             targets=self.targets,
             settings=self._settings,
             rate_hz=self.config.rate_hz,
             viser_url=self.viser_url,
             viser_port=self.viser_port,
-            camera=True,
-            view_presets=[
-                ViewPreset(name=name, position=list(pos), look_at=list(at))
-                for v in self._views
-                for name, (pos, at) in getattr(v, "camera_presets", {}).items()
-            ],
+            views=self._views,
         )
 
     def get_settings(self) -> Settings:

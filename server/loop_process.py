@@ -47,6 +47,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from core.errors import UserError
+from server.backend import hello_message
 from server.protocol import (
     PROTOCOL_VERSION,
     AnyControl,
@@ -377,16 +378,14 @@ class LoopProcess:
         return self._hub
 
     def hello(self) -> HelloMessage:
-        return HelloMessage(
-            type="hello",
-            protocol_version=PROTOCOL_VERSION,
-            class_names=list(self.class_names),
+        return hello_message(
+            class_names=self.class_names,
             targets=self.targets,
             settings=self._settings,
             rate_hz=self.config.rate_hz,
             viser_url=self.viser_url,
             viser_port=self.viser_port,
-            camera=True,
+            views=self._views,
         )
 
     def get_settings(self) -> Settings:

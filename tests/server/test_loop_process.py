@@ -126,3 +126,34 @@ def test_a_dead_loop_process_shows_in_health_and_refuses_input(tmp_path: Any) ->
         assert not ack.ok and ack.error is not None and "exited" in ack.error
     finally:
         lp.stop()
+
+
+class _PresetView:
+    """A stand-in 3-D view: started and stopped with the backend, with two presets."""
+
+    url = None
+
+    def __init__(self) -> None:
+        self.camera_presets = {
+            "overview": ((1.0, 2.0, 3.0), (0.0, 0.0, 0.0)),
+            "top": ((0, 0, 2), (0, 0, 0)),
+        }
+
+    def start(self) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+def test_hello_carries_the_view_presets_with_the_loop_in_its_own_process(tmp_path: Any) -> None:
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = build_loop_process(config, require_model=False)
+    lp.add_view(_PresetView())
+    lp.start()
+    try:
+        hello = lp.hello()
+    finally:
+        lp.stop()
+    assert [p.name for p in hello.view_presets] == ["overview", "top"]
+    assert hello.view_presets[0].position == [1.0, 2.0, 3.0]
