@@ -90,3 +90,10 @@ def test_every_setting_is_described_and_documented() -> None:
     for name, field in DevicesConfig.model_fields.items():
         assert field.description, f"DevicesConfig.{name} has no description"
         assert name in keys or f"devices.{name}" in keys, f"docs/console.md lacks devices.{name}"
+
+
+def test_devices_flag_merges_with_the_files_device_tables(tmp_path: Path) -> None:
+    f = tmp_path / "arm.toml"
+    f.write_text('[devices]\nkind = "sim"\n[devices.maestro]\nport = "/dev/ttyACM5"\n')
+    c = load_config(f, {"devices": "real"})
+    assert c.devices.kind == "real" and c.devices.maestro.port == "/dev/ttyACM5"
