@@ -23,10 +23,10 @@ from urllib.parse import urlsplit
 from fastapi import Depends, HTTPException, WebSocket, WebSocketException
 from starlette.requests import HTTPConnection
 
+from server.auth.cookies import COOKIE
 from server.auth.lease import CONTROL_ROLES
 from server.auth.service import Auth, Principal
 
-COOKIE = "grasp_session"
 QUERY_TOKEN = "access_token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 #: Roles that may change settings and study data.

@@ -4,14 +4,13 @@ token, as Jupyter's token URL does. An unknown, used or expired token answers 40
 
 from __future__ import annotations
 
-import datetime as dt
 from urllib.parse import parse_qsl, urlencode
 
 from fastapi import FastAPI
 from starlette.responses import HTMLResponse, RedirectResponse, Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from server.auth.deps import COOKIE
+from server.auth.cookies import set_session_cookie
 from server.auth.service import Auth
 
 TOKEN_PARAM = "token"
@@ -89,15 +88,7 @@ class OneTimeLogin:
             rest = urlencode([(k, v) for k, v in query if k != TOKEN_PARAM])
             target = local_path(str(scope.get("path") or "/")) + (f"?{rest}" if rest else "")
             response = RedirectResponse(target, status_code=303)
-            response.set_cookie(
-                COOKIE,
-                token,
-                max_age=max(1, int(p.expires_at - dt.datetime.now(dt.UTC).timestamp())),
-                httponly=True,
-                samesite="strict",
-                secure=scope.get("scheme") == "https",
-                path="/",
-            )
+            set_session_cookie(response, token, p.expires_at, https=scope.get("scheme") == "https")
         response.headers["Referrer-Policy"] = "no-referrer"
         response.headers["Cache-Control"] = "no-store"
         await response(scope, receive, send)

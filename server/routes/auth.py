@@ -12,8 +12,8 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.auth.cookies import clear_session_cookie, set_session_cookie
 from server.auth.deps import (
-    COOKIE,
     Admin,
     AuthDep,
     Controller,
@@ -75,18 +75,6 @@ def _me(p: Principal, auth: AuthDep) -> Me:
     )
 
 
-def set_session_cookie(response: Response, request: Request, token: str, p: Principal) -> None:
-    response.set_cookie(
-        COOKIE,
-        token,
-        max_age=max(1, int(p.expires_at - dt.datetime.now(dt.UTC).timestamp())),
-        httponly=True,
-        samesite="strict",
-        secure=request.url.scheme == "https",
-        path="/",
-    )
-
-
 @router.post(
     "/login",
     response_model=LoginResponse,
@@ -104,7 +92,7 @@ def login(body: LoginRequest, request: Request, response: Response, auth: AuthDe
                 headers={"Retry-After": str(max(1, round(e.retry_after_s)))},
             ) from None
         raise HTTPException(status_code=401, detail=str(e)) from None
-    set_session_cookie(response, request, token, p)
+    set_session_cookie(response, token, p.expires_at, https=request.url.scheme == "https")
     return LoginResponse(**_me(p, auth).model_dump(), token=token)
 
 
@@ -113,7 +101,7 @@ def logout(user: CurrentUser, request: Request, auth: AuthDep) -> Response:
     """Revoke this session and clear the cookie."""
     auth.logout(user, client=client_address(request))
     response = Response(status_code=204)
-    response.delete_cookie(COOKIE, path="/", httponly=True, samesite="strict")
+    clear_session_cookie(response, https=request.url.scheme == "https")
     return response
 
 

@@ -332,3 +332,25 @@ def test_pages_refuse_foreign_framing_and_api_docs_need_a_login(serve, tmp_path)
     for path in ("/docs", "/openapi.json"):
         assert httpx.get(f"{s.url}{path}").status_code == 401, path
         assert s.http.get(f"{s.url}{path}").status_code == 200, path
+
+
+def _cookie_attributes(set_cookie: str) -> set[str]:
+    """The attributes of a Set-Cookie header, without the value and the lifetime."""
+    parts = [p.strip().lower() for p in set_cookie.split(";")]
+    return {p for p in parts[1:] if not p.startswith(("max-age", "expires"))}
+
+
+def test_login_link_and_password_login_set_the_same_cookie(serve, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    (tmp_path / "index.html").write_text("<html>grasp-web-client</html>")
+    s = serve(web_dist=tmp_path)
+    with httpx.Client(base_url=s.url) as c:
+        by_password = c.post("/api/login", json={"username": "op", "password": ACCOUNTS["op"][1]})
+        cleared = c.post("/api/logout").headers["set-cookie"]
+    token = s.auth.issue_one_time(s.auth.ensure_demo_user())
+    with httpx.Client(base_url=s.url) as c:
+        by_link = c.get(f"/?token={token}").headers["set-cookie"]
+    want = _cookie_attributes(by_password.headers["set-cookie"])
+    assert {"httponly", "samesite=strict", "path=/"} <= want
+    assert _cookie_attributes(by_link) == want
+    assert _cookie_attributes(cleared) == want
+    assert by_link.startswith(f"{COOKIE}=") and cleared.startswith(f"{COOKIE}=")
