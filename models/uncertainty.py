@@ -40,12 +40,16 @@ def predictive_entropy(sample_probs: np.ndarray) -> np.ndarray:
     return entropy(np.asarray(sample_probs, dtype=np.float64).mean(axis=-2))
 
 
+def _information(total_entropy: np.ndarray, sample_probs: np.ndarray) -> np.ndarray:
+    """Eq. (9) given H[p*]: H[p*] − mean_t H[P_t], clipped at 0."""
+    out: np.ndarray = np.maximum(total_entropy - entropy(sample_probs).mean(axis=-1), 0.0)
+    return out
+
+
 def mutual_information(sample_probs: np.ndarray) -> np.ndarray:
     """Eq. (9): H[p*] − mean_t H[P_t], from (..., T, C); ≥ 0."""
     sp = np.asarray(sample_probs, dtype=np.float64)
-    mi = entropy(sp.mean(axis=-2)) - entropy(sp).mean(axis=-1)
-    out: np.ndarray = np.maximum(mi, 0.0)
-    return out
+    return _information(entropy(sp.mean(axis=-2)), sp)
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,7 +70,7 @@ def summarize(sample_probs: np.ndarray, logvar: np.ndarray | None = None) -> Mea
     sp = np.asarray(sample_probs, dtype=np.float64)
     p_star = sp.mean(axis=-2)
     h = entropy(p_star)
-    mi = np.maximum(h - entropy(sp).mean(axis=-1), 0.0)
+    mi = _information(h, sp)
     if logvar is None:
         du = np.zeros(h.shape, dtype=np.float64)
     else:

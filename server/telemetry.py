@@ -28,10 +28,8 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Mapping, Sequenc
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
-import cv2
-import numpy as np
-
 from core.frame import Frame
+from core.jpeg import encode_jpeg
 from hardware.base import ArmState, ServoCommand
 from models.estimate import Estimate
 from server.protocol import (
@@ -65,16 +63,6 @@ class _Client:
     def __init__(self, name: str) -> None:
         self.event = asyncio.Event()
         self.stats = ClientStats(name)
-
-
-def encode_jpeg(rgb: np.ndarray, quality: int = 80) -> bytes:
-    """JPEG bytes of an RGB uint8 image."""
-    ok, buf = cv2.imencode(
-        ".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
-    )
-    if not ok:
-        raise ValueError("JPEG encoding failed")
-    return bytes(buf.tobytes())
 
 
 class TelemetryHub(Generic[T]):

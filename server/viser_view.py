@@ -20,7 +20,7 @@ Viser's own control panel is minimized and its logo and share button hidden: the
 console shows the same numbers.
 
 Offline: the pinned viser wheel ships its web client prebuilt and, installed
-non-editable, only checks that the build exists; :func:`check_viser_client` refuses to
+non-editable, only checks that the build exists; :func:`sim.viewer.check_viser_offline` refuses to
 start when viser would try to build (and download) its client instead.
 """
 
@@ -31,7 +31,6 @@ import logging
 import math
 import threading
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -41,6 +40,7 @@ from server.telemetry import Snapshot, TelemetryHub
 from sim.geometry import mat_to_quat
 from sim.meshes import part_mesh, rgb255, uv_sphere
 from sim.scene import CAMERA_FOVY_DEG
+from sim.viewer import check_viser_offline
 
 log = logging.getLogger(__name__)
 
@@ -97,20 +97,6 @@ def halo_style(p_calibrated: float | None, threshold: float) -> tuple[tuple[int,
 
 
 # --------------------------------------------------------------------------- viser
-
-
-def check_viser_client() -> Path:
-    """Path of viser's prebuilt web client; ``UserError`` if viser would build it."""
-    import viser
-    from viser import _client_autobuild
-
-    index = Path(viser.__file__).parent / "client" / "build" / "index.html"
-    if _client_autobuild._is_editable_install() or not index.exists():
-        raise UserError(
-            "the installed viser has no prebuilt web client (it would try to build it with "
-            "Node and download packages); reinstall the pinned viser wheel, or pass --no-viser"
-        )
-    return index
 
 
 def disable_share_links(server: Any) -> None:
@@ -299,7 +285,7 @@ class ViserView:
 
     def start(self) -> None:
         if self._factory is None:
-            check_viser_client()
+            check_viser_offline("or pass --no-viser")
             import viser
 
             factory: Callable[..., Any] = viser.ViserServer

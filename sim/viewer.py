@@ -160,8 +160,9 @@ def make_reach(kind: str, slot: int, rng: np.random.Generator) -> Reach:
 # --------------------------------------------------------------------------- viser
 
 
-def check_viser_offline() -> Path:
-    """Path of viser's prebuilt client; UserError if viser would have to build it."""
+def check_viser_offline(alternative: str = "") -> Path:
+    """Path of viser's prebuilt client; UserError if viser would have to build it (the
+    message ends with ``alternative``, e.g. "or pass --no-viser", when given)."""
     import viser
     from viser import _client_autobuild
 
@@ -170,6 +171,7 @@ def check_viser_offline() -> Path:
         raise UserError(
             "the installed viser has no prebuilt web client (it would try to build it with "
             "Node and download packages); reinstall the pinned viser wheel"
+            + (f", {alternative}" if alternative else "")
         )
     return index
 

@@ -489,23 +489,7 @@ class WideRenderer:
         mj.mjv_updateScene(self.model, self.data, self.opt, None, self.cam,
                            mj.mjtCatBit.mjCAT_ALL.value, self.gfx.scene)  # fmt: skip
         rgb = self.gfx.draw()
-        flags = self.gfx.scene.flags
-        flags[mj.mjtRndFlag.mjRND_SEGMENT] = True
-        flags[mj.mjtRndFlag.mjRND_IDCOLOR] = True
-        try:
-            px = self.gfx.draw().astype(np.int64)
-        finally:
-            flags[mj.mjtRndFlag.mjRND_SEGMENT] = False
-            flags[mj.mjtRndFlag.mjRND_IDCOLOR] = False
-        segid = px[..., 0] + (px[..., 1] << 8) + (px[..., 2] << 16)
-        scn = self.gfx.scene
-        lut = np.full(scn.ngeom + 2, -1, dtype=np.int32)
-        for k in range(scn.ngeom):
-            g = scn.geoms[k]
-            if g.segid >= 0 and g.objtype == mj.mjtObj.mjOBJ_GEOM:
-                lut[g.segid + 1] = self.geom_obj[g.objid]
-        segid = np.where((segid >= 0) & (segid < scn.ngeom + 2), segid, 0)
-        return rgb, lut[segid]
+        return rgb, self.gfx.draw_labels(self.geom_obj)
 
     def close(self) -> None:
         self.gfx.close()

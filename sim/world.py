@@ -131,6 +131,31 @@ class Offscreen:
         mujoco.mjr_readPixels(self.rgb, None, self.rect, self.ctx)
         return self.rgb[::-1].copy()
 
+    def draw_labels(self, geom_label: np.ndarray) -> np.ndarray:
+        """Render the current scene with MuJoCo's segmentation colours and return int32
+        (H, W): ``geom_label[g]`` for the model geom ``g`` seen at each pixel, −1 where
+        there is none (or it is not a model geom)."""
+        flags = self.scene.flags
+        old_seg = flags[mujoco.mjtRndFlag.mjRND_SEGMENT]
+        old_id = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR]
+        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
+        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
+        try:
+            px = self.draw().astype(np.int64)
+        finally:
+            flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = old_seg
+            flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = old_id
+        segid = px[..., 0] + (px[..., 1] << 8) + (px[..., 2] << 16)
+        # segid 0 is "nothing"; segid k is scene geom k-1.
+        n = self.scene.ngeom
+        lut = np.full(n + 2, -1, dtype=np.int32)
+        for k in range(n):
+            g = self.scene.geoms[k]
+            if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
+                lut[g.segid + 1] = geom_label[g.objid]
+        segid = np.where((segid >= 0) & (segid < n + 2), segid, 0)
+        return lut[segid]
+
     def close(self) -> None:
         if self.ctx is not None:
             self.gl.make_current()
@@ -439,27 +464,7 @@ class World:
         edges, so edge pixels may carry a wrong label."""
         self._gfx.check_thread()
         self._update_scene(camera)
-        sc = self._gfx.scene
-        flags = sc.flags
-        old_seg = flags[mujoco.mjtRndFlag.mjRND_SEGMENT]
-        old_id = flags[mujoco.mjtRndFlag.mjRND_IDCOLOR]
-        flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = True
-        flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = True
-        try:
-            px = self._gfx.draw().astype(np.int64)
-        finally:
-            flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = old_seg
-            flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = old_id
-        segid = px[..., 0] + (px[..., 1] << 8) + (px[..., 2] << 16)
-        # segid 0 is "nothing"; segid k is scene geom k-1.
-        n = sc.ngeom
-        lut = np.full(n + 2, -1, dtype=np.int32)
-        for k in range(n):
-            g = sc.geoms[k]
-            if g.segid >= 0 and g.objtype == mujoco.mjtObj.mjOBJ_GEOM:
-                lut[g.segid + 1] = self._geom_slot[g.objid]
-        segid = np.where((segid >= 0) & (segid < n + 2), segid, 0)
-        return lut[segid]
+        return self._gfx.draw_labels(self._geom_slot)
 
     def target_pixel_fraction(self, slot: int) -> float:
         """Fraction of the forearm image covered by the object in ``slot``."""

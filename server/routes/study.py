@@ -17,12 +17,15 @@ protocol scheduled.
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Coroutine
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import PlainTextResponse
+from fastapi.routing import APIRoute
 from starlette.requests import HTTPConnection, Request
+from starlette.responses import Response
 
 from core.errors import UserError
 from server.auth.deps import SAFE_METHODS, current_user
@@ -50,7 +53,36 @@ def study_access(conn: HTTPConnection) -> None:
         )
 
 
-router = APIRouter(prefix="/api", tags=["study"], dependencies=[Depends(study_access)])
+def _http(e: UserError) -> HTTPException:
+    if isinstance(e, NotFound):
+        return HTTPException(404, str(e))
+    if isinstance(e, Conflict):
+        return HTTPException(409, str(e))
+    return HTTPException(400, str(e))
+
+
+class _StudyRoute(APIRoute):
+    """Answers a :class:`UserError` from any study route as 404 (not found), 409
+    (conflict) or 400 (bad request), with its message as the detail."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+
+        async def answer(request: Request) -> Response:
+            try:
+                return await handler(request)
+            except UserError as e:
+                raise _http(e) from None
+
+        return answer
+
+
+router = APIRouter(
+    prefix="/api",
+    tags=["study"],
+    dependencies=[Depends(study_access)],
+    route_class=_StudyRoute,
+)
 
 
 def get_study(conn: HTTPConnection) -> StudyService:
@@ -94,14 +126,6 @@ async def _switch_mode(request: Request, mode: schemas.Mode) -> None:
         log.info("console switched to %s mode for the study session", mode)
 
 
-def _http(e: UserError) -> HTTPException:
-    if isinstance(e, NotFound):
-        return HTTPException(404, str(e))
-    if isinstance(e, Conflict):
-        return HTTPException(409, str(e))
-    return HTTPException(400, str(e))
-
-
 @router.get("/participants", response_model=list[schemas.Participant])
 def list_participants(study: StudyDep) -> list[schemas.Participant]:
     return study.participants()
@@ -111,18 +135,12 @@ def list_participants(study: StudyDep) -> list[schemas.Participant]:
 def create_participant(
     body: schemas.ParticipantCreate, study: StudyDep
 ) -> schemas.ParticipantDetail:
-    try:
-        return study.create_participant(body)
-    except UserError as e:
-        raise _http(e) from None
+    return study.create_participant(body)
 
 
 @router.get("/participants/{pid}", response_model=schemas.ParticipantDetail)
 def get_participant(pid: DbId, study: StudyDep) -> schemas.ParticipantDetail:
-    try:
-        return study.participant(pid)
-    except UserError as e:
-        raise _http(e) from None
+    return study.participant(pid)
 
 
 @router.patch("/participants/{pid}", response_model=schemas.ParticipantDetail)
@@ -130,10 +148,7 @@ def update_participant(
     pid: DbId, body: schemas.ParticipantUpdate, study: StudyDep
 ) -> schemas.ParticipantDetail:
     """Change a participant's code or notes."""
-    try:
-        return study.update_participant(pid, body)
-    except UserError as e:
-        raise _http(e) from None
+    return study.update_participant(pid, body)
 
 
 @router.post("/sessions", response_model=schemas.SessionDetail, status_code=201)
@@ -141,16 +156,13 @@ async def start_session(
     body: schemas.SessionStart, study: StudyDep, request: Request
 ) -> schemas.SessionDetail:
     """Start the participant's next scheduled session (answers once it is on disk)."""
-    try:
-        if study.running_session_id is not None:
-            raise Conflict(f"session {study.running_session_id} is running; stop it first")
-        p = await run_in_threadpool(study.participant, body.participant_id)
-        if p.next_session is None:
-            raise Conflict(f"participant {p.code} has no scheduled session left")
-        await _switch_mode(request, p.next_session.mode)
-        return await run_in_threadpool(study.start_next, body.participant_id)
-    except UserError as e:
-        raise _http(e) from None
+    if study.running_session_id is not None:
+        raise Conflict(f"session {study.running_session_id} is running; stop it first")
+    p = await run_in_threadpool(study.participant, body.participant_id)
+    if p.next_session is None:
+        raise Conflict(f"participant {p.code} has no scheduled session left")
+    await _switch_mode(request, p.next_session.mode)
+    return await run_in_threadpool(study.start_next, body.participant_id)
 
 
 @router.get("/sessions/current", response_model=schemas.SessionDetail | None)
@@ -162,45 +174,30 @@ def current_session(study: StudyDep) -> schemas.SessionDetail | None:
 
 @router.get("/sessions/{sid}", response_model=schemas.SessionDetail)
 def get_session(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
-    try:
-        return study.session(sid)
-    except UserError as e:
-        raise _http(e) from None
+    return study.session(sid)
 
 
 @router.post("/sessions/{sid}/mark", response_model=schemas.SessionDetail)
 def mark(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
-    try:
-        return study.mark(sid)
-    except UserError as e:
-        raise _http(e) from None
+    return study.mark(sid)
 
 
 @router.post("/sessions/{sid}/undo", response_model=schemas.SessionDetail)
 def undo(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
     """Cancel the newest mark or counting error (recorded as an ``undo`` event)."""
-    try:
-        return study.undo(sid)
-    except UserError as e:
-        raise _http(e) from None
+    return study.undo(sid)
 
 
 @router.post("/sessions/{sid}/stop", response_model=schemas.SessionDetail)
 def stop(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
-    try:
-        return study.stop(sid)
-    except UserError as e:
-        raise _http(e) from None
+    return study.stop(sid)
 
 
 @router.post("/sessions/{sid}/counting-error", response_model=schemas.SessionDetail)
 def counting_error(
     sid: DbId, study: StudyDep, body: schemas.CountingErrorIn | None = None
 ) -> schemas.SessionDetail:
-    try:
-        return study.counting_error(sid, "" if body is None else body.note)
-    except UserError as e:
-        raise _http(e) from None
+    return study.counting_error(sid, "" if body is None else body.note)
 
 
 @router.put("/sessions/{sid}/counting-errors/{seq}/note", response_model=schemas.SessionDetail)
@@ -208,31 +205,22 @@ def counting_error_note(
     sid: DbId, seq: EventSeq, body: schemas.NoteIn, study: StudyDep
 ) -> schemas.SessionDetail:
     """Set the note of counting error ``seq`` (recorded as a ``note`` event)."""
-    try:
-        return study.note(sid, seq, body.note)
-    except UserError as e:
-        raise _http(e) from None
+    return study.note(sid, seq, body.note)
 
 
 @router.post("/sessions/{sid}/resume", response_model=schemas.SessionDetail)
 async def resume(sid: DbId, study: StudyDep, request: Request) -> schemas.SessionDetail:
-    try:
-        s = await run_in_threadpool(study.session, sid, events=False)
-        if s.status != "interrupted":
-            raise Conflict(f"session {sid} is {s.status}; only interrupted ones resume")
-        await _switch_mode(request, s.mode)
-        return await run_in_threadpool(study.resume, sid)
-    except UserError as e:
-        raise _http(e) from None
+    s = await run_in_threadpool(study.session, sid, events=False)
+    if s.status != "interrupted":
+        raise Conflict(f"session {sid} is {s.status}; only interrupted ones resume")
+    await _switch_mode(request, s.mode)
+    return await run_in_threadpool(study.resume, sid)
 
 
 @router.post("/sessions/{sid}/redo", response_model=schemas.SessionDetail, status_code=201)
 def redo(sid: DbId, study: StudyDep) -> schemas.SessionDetail:
     """Discard the session; answers the new scheduled attempt of its slot."""
-    try:
-        return study.redo(sid)
-    except UserError as e:
-        raise _http(e) from None
+    return study.redo(sid)
 
 
 @router.get("/results", response_model=schemas.Results)

@@ -6,8 +6,9 @@ import threading
 import cv2
 import numpy as np
 
+from core.jpeg import encode_jpeg
 from server.protocol import TelemetryMessage
-from server.telemetry import TelemetryHub, encode_jpeg, snapshot_hub, telemetry_message
+from server.telemetry import TelemetryHub, snapshot_hub, telemetry_message
 from tests.server._fakes import make_snapshot, make_tick
 
 
