@@ -1,12 +1,47 @@
-"""Pieces every package's subcommands share: the help formatter and argument types."""
+"""Pieces every package's subcommands share: the help formatter, the command tree packages
+add to, argument types and the arguments several commands define (``--seed``)."""
 
 from __future__ import annotations
 
 import argparse
+from collections.abc import Iterator
+from typing import Any
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     """Keeps example blocks in descriptions as written and shows defaults."""
+
+
+class Commands:
+    """A level of ``grasp`` subcommands: packages add commands with :meth:`add_parser` (as
+    on argparse's subparsers) and reach a shared group such as ``bench`` with :meth:`group`."""
+
+    def __init__(self, parser: argparse.ArgumentParser, *, dest: str, metavar: str) -> None:
+        self.parser = parser
+        self._sub = parser.add_subparsers(dest=dest, metavar=metavar)
+        self._groups: dict[str, Commands] = {}
+
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        """A new subcommand ``name`` (``help``, ``description``, ... as for argparse)."""
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        return self._sub.add_parser(name, **kwargs)
+
+    def add_group(self, name: str, *, dest: str, **kwargs: Any) -> Commands:
+        """A subcommand that holds subcommands of its own; without one it prints its help."""
+        p = self.add_parser(name, **kwargs)
+        group = Commands(p, dest=dest, metavar="WHAT")
+
+        def show_help(_: argparse.Namespace) -> int:
+            p.print_help()
+            return 2
+
+        p.set_defaults(func=show_help)
+        self._groups[name] = group
+        return group
+
+    def group(self, name: str) -> Commands:
+        """The group ``name`` made by :meth:`add_group` (KeyError when there is none)."""
+        return self._groups[name]
 
 
 def positive_int(v: str) -> int:
@@ -29,3 +64,27 @@ def seed_int(v: str) -> int:
     if n < 0:
         raise argparse.ArgumentTypeError(f"seed {v} must be >= 0")
     return n
+
+
+def add_seed(p: argparse.ArgumentParser, *, default: int | None = 0, help: str) -> None:
+    """``--seed N``: a non-negative integer; ``help`` says what it seeds."""
+    p.add_argument("--seed", type=seed_int, default=default, metavar="N", help=help)
+
+
+class LazyChoices:
+    """``choices=`` for names that live in a heavy module: the module is imported only when
+    a value is checked (give the argument a ``metavar`` so ``--help`` does not list them)."""
+
+    def __init__(self, module: str, attr: str) -> None:
+        self.module, self.attr = module, attr
+
+    def _names(self) -> list[str]:
+        import importlib
+
+        return sorted(getattr(importlib.import_module(self.module), self.attr))
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._names()
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names())

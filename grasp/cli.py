@@ -1,8 +1,10 @@
 """``grasp`` — one entry point; each package registers its own subcommands.
 
 A package contributes subcommands with a module exposing
-``register(subparsers: argparse._SubParsersAction) -> None``; each subcommand sets
-``func`` (called with the parsed ``argparse.Namespace``, returns an exit code).
+``register(commands: core.cliargs.Commands) -> None``; each subcommand sets ``func``
+(called with the parsed ``argparse.Namespace``, returns an exit code). Registering only
+builds parsers: a registrar imports nothing heavy (torch, mujoco, the web stack) at module
+level or while registering; each command imports what it needs when it runs.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from core.cliargs import HelpFormatter
+from core.cliargs import Commands, HelpFormatter
 from core.errors import UserError
 from core.logs import setup_logging
 
@@ -26,7 +28,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 REGISTRARS: tuple[str, ...] = (
     "sim.cli",
     "models.cli",
-    "models.cli_backbone",  # defines the `bench` group that server.cli adds to
+    "models.cli_backbone",
     "models.cli_experiment",
     "hardware.cli",
     "server.cli",
@@ -51,10 +53,22 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    commands = Commands(parser, dest="command", metavar="COMMAND")
+    # the group of benchmarks several packages add to
+    commands.add_group(
+        "bench",
+        dest="bench_command",
+        help="benchmarks: recognition latency, the console, load, autonomy, keys",
+        description=(
+            "Benchmarks (p50/p95 per stage or per event).\n\n"
+            "examples:\n"
+            "  grasp bench recognizer --model bgru --size 160 --json\n"
+            "  grasp bench console --seconds 10\n"
+        ),
+    )
     for name in REGISTRARS:
         module = importlib.import_module(name)
-        module.register(sub)
+        module.register(commands)
     return parser
 
 

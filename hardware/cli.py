@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from pydantic import ValidationError
-
-from core.cliargs import HelpFormatter
+from core.cliargs import Commands, HelpFormatter
 from core.errors import UserError
-from hardware.base import DeviceError
-from hardware.config import DEFAULT_PORT, ChannelConfig
-from hardware.maestro import Maestro, decode_errors
+from hardware.defaults import DEFAULT_PORT
+
+if TYPE_CHECKING:
+    from hardware.config import ChannelConfig
+    from hardware.maestro import Maestro
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -25,6 +26,9 @@ def _channel(p: argparse.ArgumentParser) -> None:
 
 
 def _open(args: argparse.Namespace, channels: dict[int, ChannelConfig] | None = None) -> Maestro:
+    from hardware.base import DeviceError
+    from hardware.maestro import Maestro
+
     if not 0 <= args.timeout <= 10:
         raise UserError("--timeout must be between 0 and 10 seconds")
     m = Maestro(args.port, baudrate=args.baud, timeout_s=args.timeout, channels=channels)
@@ -36,6 +40,11 @@ def _open(args: argparse.Namespace, channels: dict[int, ChannelConfig] | None = 
 
 
 def _run(args: argparse.Namespace, body: Callable[[Maestro], int]) -> int:
+    from pydantic import ValidationError
+
+    from hardware.base import DeviceError
+    from hardware.config import ChannelConfig
+
     if hasattr(args, "channel") and not 0 <= args.channel <= 23:
         raise UserError(f"--channel must be 0..23, got {args.channel}")
     channels = None
@@ -78,6 +87,8 @@ def _cmd_get(args: argparse.Namespace) -> int:
 
 
 def _cmd_errors(args: argparse.Namespace) -> int:
+    from hardware.maestro import decode_errors
+
     def body(m: Maestro) -> int:
         bits = m.get_error_bits()
         names = decode_errors(bits)
@@ -87,7 +98,7 @@ def _cmd_errors(args: argparse.Namespace) -> int:
     return _run(args, body)
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: Commands) -> None:
     fmt = HelpFormatter
     servo = subparsers.add_parser(
         "servo",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-DEFAULT_PORT = "/dev/ttyACM0"
+from hardware.defaults import DEFAULT_PORT
 
 
 class ChannelConfig(BaseModel):

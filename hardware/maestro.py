@@ -30,7 +30,8 @@ from typing import Any
 import serial
 
 from hardware.base import ArmState, DeviceError, ServoBus, ServoCommand
-from hardware.config import DEFAULT_PORT, ChannelConfig, MaestroConfig
+from hardware.config import ChannelConfig, MaestroConfig
+from hardware.defaults import DEFAULT_PORT
 
 log = logging.getLogger(__name__)
 

@@ -50,9 +50,10 @@ from torch import nn
 
 from core.atomic import write_bytes_atomic
 from core.errors import UserError
+from models.catalog import DEFAULT_CHECKPOINT
 from models.efficientnet_lite import EfficientNetLite0
 from models.mobilenetv2 import FEATURE_DIM, PooledFeatures
-from models.weights import DEFAULT_CHECKPOINT, BackboneCheckpoint, BackboneNet, load_checkpoint
+from models.weights import BackboneCheckpoint, BackboneNet, load_checkpoint
 
 log = logging.getLogger(__name__)
 

@@ -25,8 +25,9 @@ from tqdm import tqdm
 from core.errors import UserError
 from core.frame import Frame
 from models.backbone import Backbone, default_threads
+from models.catalog import DEFAULT_CHECKPOINT
 from models.mobilenetv2 import mobilenet_v2
-from models.weights import DEFAULT_CHECKPOINT, BackboneCheckpoint, load_checkpoint, state_digest
+from models.weights import BackboneCheckpoint, load_checkpoint, state_digest
 
 log = logging.getLogger(__name__)
 

@@ -11,8 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from core.cliargs import HelpFormatter, positive_int, seed_int
+from core.cliargs import HelpFormatter, add_seed, positive_int
 from core.errors import UserError
+from models.catalog import EXTRA_INPUTS, HEAD_KINDS
 
 log = logging.getLogger(__name__)
 
@@ -142,9 +143,6 @@ def _data_uncertainty_stats(du: np.ndarray, evident: np.ndarray | None) -> dict[
 
 
 def _register_train(sub: Any) -> None:
-    from models.heads import HEAD_KINDS
-    from models.train import EXTRA_INPUTS
-
     p = sub.add_parser(
         "train",
         formatter_class=HelpFormatter,
@@ -170,7 +168,7 @@ def _register_train(sub: Any) -> None:
         "--batch-size", type=positive_int, default=64, help="frames (or trials) per batch"
     )
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
-    p.add_argument("--seed", type=seed_int, default=0, help="training and MC-mask seed")
+    add_seed(p, help="training and MC-mask seed")
     p.add_argument("--T", type=positive_int, default=100, help="MC-dropout samples at inference")
     p.add_argument("--train-split", default="train", help="split to train on")
     p.add_argument("--val-split", default="val", help="split for early stopping")
@@ -244,7 +242,7 @@ def _register_calibrate(sub: Any) -> None:
     p.add_argument("--data", type=Path, required=True, help="dataset folder")
     p.add_argument("--split", default="val", help="split to fit on")
     p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
-    p.add_argument("--seed", type=seed_int, default=0, help="MC-mask and fitting seed")
+    add_seed(p, help="MC-mask and fitting seed")
     p.add_argument("--epochs", type=positive_int, default=200, help="most epochs")
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
     p.set_defaults(func=_calibrate)
@@ -312,7 +310,7 @@ def _register_predict(sub: Any) -> None:
     p.add_argument("--run", type=Path, required=True, help="run folder from grasp train")
     p.add_argument("--image", type=Path, required=True, help="RGB image (PNG, JPEG)")
     p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
-    p.add_argument("--seed", type=seed_int, default=0, help="MC-mask seed")
+    add_seed(p, help="MC-mask seed")
     p.add_argument("--velocity", type=_velocity_arg, default=None, help="VX,VY,VZ (m/s)")
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
     p.set_defaults(func=_predict)
@@ -403,7 +401,7 @@ def _register_evaluate(sub: Any) -> None:
     p.add_argument("--data", type=Path, required=True, help="dataset folder")
     p.add_argument("--splits", default="clean", help="comma-separated split names")
     p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
-    p.add_argument("--seed", type=seed_int, default=0, help="MC-mask seed")
+    add_seed(p, help="MC-mask seed")
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")

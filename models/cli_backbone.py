@@ -8,8 +8,9 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from core.cliargs import HelpFormatter, positive_int
+from core.cliargs import HelpFormatter, add_seed, positive_int
 from core.errors import UserError
+from models.catalog import ARCH, BACKBONE_ARCHS, DEFAULT_CHECKPOINT, SIM_PRETRAINED_CHECKPOINT
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +37,7 @@ def _weights_import(args: argparse.Namespace) -> int:
 
 def _weights_show(args: argparse.Namespace) -> int:
     from models.backbone import Backbone
-    from models.weights import DEFAULT_CHECKPOINT, load_checkpoint
+    from models.weights import load_checkpoint
 
     path = args.checkpoint or DEFAULT_CHECKPOINT
     if not path.exists():
@@ -73,8 +74,6 @@ def _weights_show(args: argparse.Namespace) -> int:
 
 
 def _register_weights(sub: Any) -> None:
-    from models.weights import ARCH, ARCHS, DEFAULT_CHECKPOINT
-
     fmt = HelpFormatter
     p = sub.add_parser(
         "weights",
@@ -122,7 +121,7 @@ def _register_weights(sub: Any) -> None:
     )
     imp.add_argument(
         "--arch",
-        choices=sorted(ARCHS),
+        choices=sorted(BACKBONE_ARCHS),
         default=ARCH,
         help="architecture of the state dict",
     )
@@ -183,8 +182,7 @@ def _pretrain(args: argparse.Namespace) -> int:
 
 
 def _register_pretrain(sub: Any) -> None:
-    from models.pretrain import PretrainConfig
-    from models.weights import SIM_PRETRAINED_CHECKPOINT
+    from models.pretrain_config import PretrainConfig
 
     d = PretrainConfig()
     p = sub.add_parser(
@@ -204,7 +202,7 @@ def _register_pretrain(sub: Any) -> None:
     p.add_argument(
         "--out", type=Path, default=SIM_PRETRAINED_CHECKPOINT, help="checkpoint to write"
     )
-    p.add_argument("--seed", type=int, default=d.seed, help="seed for data, init and training")
+    add_seed(p, default=d.seed, help="seed for data, init and training")
     p.add_argument("--images", type=positive_int, default=d.images, help="images to render")
     p.add_argument("--epochs", type=positive_int, default=d.epochs, help="training epochs")
     p.add_argument("--size", type=int, default=d.size, help="input size in pixels")
@@ -339,19 +337,7 @@ def _bench_backbone(args: argparse.Namespace) -> int:
 
 def _register_bench(sub: Any) -> None:
     fmt = HelpFormatter
-    p = sub.add_parser(
-        "bench",
-        help="latency benchmarks of the recognition path",
-        formatter_class=fmt,
-        description=(
-            "Per-frame latency benchmarks (p50/p95 per stage).\n\n"
-            "examples:\n"
-            "  grasp bench recognizer\n"
-            "  grasp bench recognizer --model bgru --size 160 --json\n"
-            "  grasp bench backbone --sizes 224,160,128,96\n"
-        ),
-    )
-    bsub = p.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
+    bsub = sub.group("bench")
     r = bsub.add_parser(
         "recognizer",
         help="preprocess + backbone + T-sample head + calibration, per frame",

@@ -8,13 +8,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from core.cliargs import HelpFormatter, LazyChoices, add_seed
 from core.errors import UserError
 
 
 def register(subparsers: Any) -> None:
-    from core.cliargs import HelpFormatter
-    from models.experiment import EXPERIMENT_PRESETS
-
     p = subparsers.add_parser(
         "experiment",
         help="dataset → train → calibrate → evaluate → metrics.json + report.html",
@@ -36,12 +34,13 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--preset",
-        choices=sorted(EXPERIMENT_PRESETS),
+        choices=LazyChoices("models.experiment", "EXPERIMENT_PRESETS"),
+        metavar="PRESET",
         default="quick",
         help="size of the run: tiny (smoke, <2 min), quick (<20 min), paper",
     )
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
-    p.add_argument("--seed", type=int, default=0, help="seed of data, training and MC masks")
+    add_seed(p, help="seed of data, training and MC masks")
     p.add_argument(
         "--seeds",
         default=None,

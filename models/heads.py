@@ -31,7 +31,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-HEAD_KINDS: tuple[str, ...] = ("bmlp", "bgru", "mlp", "gru")
+from models.catalog import HEAD_KINDS
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,13 +28,12 @@ from torch import Tensor, nn
 from tqdm import tqdm
 
 from core.errors import UserError
+from models.catalog import EXTRA_INPUTS
 from models.heads import GRUHead, Head, HeadSpec, MLPHead, build_head
 from models.losses import aleatoric_loss, l2_penalty
 from models.mc import torch_threads
 
 log = logging.getLogger(__name__)
-
-EXTRA_INPUTS: tuple[str, ...] = ("velocity",)
 
 
 @dataclass

@@ -40,6 +40,10 @@ import torch
 
 from core.atomic import write_bytes_atomic
 from core.errors import UserError
+from models.catalog import (
+    ARCH,
+    LITE0,
+)
 from models.efficientnet_lite import EfficientNetLite0, efficientnet_lite0
 from models.mobilenetv2 import MobileNetV2, mobilenet_v2
 
@@ -48,8 +52,6 @@ log = logging.getLogger(__name__)
 FORMAT = "grasp-backbone"
 VERSION = 2
 READABLE_VERSIONS = (1, 2)
-ARCH = "mobilenet_v2"  # the architecture of version-1 files and of plain imports
-LITE0 = "efficientnet_lite0"
 
 BackboneNet = MobileNetV2 | EfficientNetLite0
 
@@ -85,12 +87,6 @@ def get_arch(name: str) -> Arch:
             f"unknown backbone architecture {name!r}; choose one of {', '.join(ARCHS)}"
         ) from None
 
-
-CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
-# The shipped default: EfficientNet-Lite0 with the packaged ImageNet weights.
-DEFAULT_CHECKPOINT = CHECKPOINT_DIR / "backbone.pt"
-# The paper's architecture, pretrained offline on simulated renders (``grasp pretrain``).
-SIM_PRETRAINED_CHECKPOINT = CHECKPOINT_DIR / "mobilenet_v2-sim.pt"
 
 # What the torchvision ImageNet weights were trained with (after scaling to [0, 1]).
 IMAGENET_NORMALIZE: dict[str, list[float]] = {

@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from core.cliargs import HelpFormatter
+from core.cliargs import Commands, HelpFormatter, add_seed
 from core.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -301,7 +301,7 @@ def cmd_bench_keys(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def register(sub: Commands) -> None:
     fmt = HelpFormatter
     p = sub.add_parser(
         "serve",
@@ -338,11 +338,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _add_console_flags(p, devices=False)
     p.set_defaults(func=cmd_demo)
 
-    bench = _bench_parser(sub, fmt)
-    bsub = next(
-        (a for a in bench._actions if isinstance(a, argparse._SubParsersAction)),
-        None,
-    ) or bench.add_subparsers(dest="bench_command", metavar="WHAT")
+    bsub = sub.group("bench")
     p = bsub.add_parser(
         "console",
         help="frame-capture-to-telemetry latency with 1 and 10 observers",
@@ -412,7 +408,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         ),
     )
     p.add_argument("--reaches", type=int, default=12, help="reaches in the scripted run")
-    p.add_argument("--seed", type=int, default=0, help="seed of targets and trajectories")
+    add_seed(p, help="seed of targets and trajectories")
     p.add_argument("--threshold", type=float, default=0.5, help="θ")
     p.add_argument("--image-size", type=int, dest="image_size", default=224, help="render px")
     p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
@@ -446,25 +442,3 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_keys)
-
-
-def _bench_parser(
-    sub: argparse._SubParsersAction[argparse.ArgumentParser], fmt: type[argparse.HelpFormatter]
-) -> argparse.ArgumentParser:
-    """The shared ``grasp bench`` parser (other packages may add to it)."""
-    existing = sub.choices.get("bench")
-    if existing is not None:
-        return existing
-    p = sub.add_parser(
-        "bench",
-        help="benchmarks",
-        formatter_class=fmt,
-        description="Benchmarks.\n\nexamples:\n  grasp bench console --seconds 10\n",
-    )
-
-    def no_bench(args: argparse.Namespace) -> int:
-        p.print_help()
-        return 2
-
-    p.set_defaults(func=no_bench)
-    return p

@@ -12,7 +12,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from core.cliargs import HelpFormatter
+from core.cliargs import Commands, HelpFormatter, add_seed
 from core.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -139,6 +139,85 @@ def cmd_results(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from server.study.schemas import Results
+    from server.study.simulate import SimConfig, resolve_recognizer, simulate_study
+    from server.study.stats import markdown_table
+
+    cfg = SimConfig()
+    if args.params is not None:
+        try:
+            data = json.loads(Path(args.params).read_text())
+        except (OSError, ValueError) as e:
+            raise UserError(f"cannot read --params {args.params}: {e}") from e
+        cfg = SimConfig.from_json(data)
+    cfg.participants = args.participants
+    if args.seed is not None:
+        cfg.seed = args.seed
+    for name in ("rate_hz", "image_size", "mc_samples", "max_sessions"):
+        v = getattr(args, name)
+        if v is not None:
+            setattr(cfg, name, v)
+    cfg.validate()
+    rec, run = resolve_recognizer(
+        args.run, args.checkpoints, args.model, cfg.mc_samples, args.backbone
+    )
+    summary = simulate_study(cfg, rec, Path(args.out), run=run, progress=not args.no_progress)
+    print(markdown_table(Results.model_validate(summary["results"])), end="")
+    print(f"written: {args.out}/table.md, results.csv, results.json, study.db")
+    return 0
+
+
+def _register_simulate(ssub: Commands, fmt: type[argparse.HelpFormatter]) -> None:
+    p = ssub.add_parser(
+        "simulate",
+        help="run the whole study protocol in the sim with simulated participants",
+        formatter_class=fmt,
+        description=(
+            "Run every participant's 24 sessions in the simulator (real control loop,\n"
+            "simulated arm, trained recognizer, wrist control unit) with a simulated\n"
+            "participant, under shared and manual control; write the Table III analogue\n"
+            "(table.md, results.csv, results.json) and the session store (study.db).\n"
+            "Participant parameters: docs/study.md; override them with --params FILE.json.\n\n"
+            "examples:\n"
+            "  grasp study simulate --participants 2 --out sim-study --run runs/bmlp\n"
+            "  grasp study simulate --participants 4 --out s4 --seed 3 --params p.json\n"
+        ),
+    )
+    p.add_argument("--participants", type=int, default=2, help="simulated participants")
+    p.add_argument("--out", type=Path, required=True, help="output folder (new)")
+    add_seed(p, default=None, help="seed (default 0)")
+    p.add_argument("--run", type=Path, default=None, help="trained run folder (grasp train)")
+    p.add_argument(
+        "--checkpoints", type=Path, default=Path("models/checkpoints"), help="shipped models"
+    )
+    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp", help="shipped model")
+    p.add_argument(
+        "--backbone", type=Path, default=None, help="backbone file the run was trained on"
+    )
+    p.add_argument("--params", type=Path, default=None, help="JSON with SimConfig fields")
+    p.add_argument(
+        "--rate", dest="rate_hz", type=float, default=None, help="loop rate, Hz (30, the console's)"
+    )
+    p.add_argument(
+        "--image-size",
+        dest="image_size",
+        type=int,
+        default=None,
+        help="camera render px (default: the recognizer's input size)",
+    )
+    p.add_argument("--mc-samples", dest="mc_samples", type=int, default=None, help="T (100)")
+    p.add_argument(
+        "--sessions",
+        dest="max_sessions",
+        type=int,
+        default=None,
+        help="sessions per participant (24)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_simulate)
+
+
 def _add_db(p: argparse.ArgumentParser) -> None:
     p.add_argument("--db", default="study.db", help="SQLite file of the study")
     p.add_argument(
@@ -146,10 +225,11 @@ def _add_db(p: argparse.ArgumentParser) -> None:
     )
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def register(sub: Commands) -> None:
     fmt = HelpFormatter
-    study = sub.add_parser(
+    ssub = sub.add_group(
         "study",
+        dest="study_command",
         help="user-study store, results and the simulated study",
         formatter_class=fmt,
         description=(
@@ -160,13 +240,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "  grasp study simulate --participants 2 --out sim-study\n"
         ),
     )
-    ssub = study.add_subparsers(dest="study_command", metavar="WHAT")
-
-    def no_cmd(args: argparse.Namespace) -> int:
-        study.print_help()
-        return 2
-
-    study.set_defaults(func=no_cmd)
 
     p = ssub.add_parser(
         "add",
@@ -181,7 +254,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         ),
     )
     p.add_argument("code", help="participant code (letters, digits, . _ -)")
-    p.add_argument("--seed", type=int, default=None, help="schedule seed")
+    add_seed(p, default=None, help="schedule seed")
     p.add_argument("--notes", default="", help="free text")
     _add_db(p)
     p.set_defaults(func=cmd_add)
@@ -227,6 +300,4 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     _add_db(p)
     p.set_defaults(func=cmd_serve)
 
-    from server.study.simulate import register_simulate
-
-    register_simulate(ssub, fmt)
+    _register_simulate(ssub, fmt)

@@ -12,9 +12,9 @@ import getpass
 import sys
 from typing import Any
 
-from core.cliargs import HelpFormatter
+from core.cliargs import Commands, HelpFormatter
 from core.errors import UserError
-from server.db_models import ROLES
+from server.roles import ROLES
 
 
 def _auth(args: argparse.Namespace) -> Any:
@@ -94,7 +94,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="console config file (for database_url)")
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def register(sub: Commands) -> None:
     fmt = HelpFormatter
     users = sub.add_parser(
         "users",

@@ -14,9 +14,6 @@ from typing import Any
 from sqlalchemy import JSON, Boolean, CheckConstraint, DateTime, Integer, String
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-#: Roles a user can hold, most to least privileged.
-ROLES: tuple[str, ...] = ("admin", "clinician", "operator", "observer")
-
 
 def utcnow() -> dt.datetime:
     """Now, timezone-aware UTC (the default of every timestamp column)."""

@@ -31,8 +31,6 @@ import numpy as np
 NONE = "none"
 ARTIFACT_KINDS: tuple[str, ...] = ("occlusion", "irrelevant", "blur", "illumination")
 ALL_LABELS: tuple[str, ...] = (NONE, *ARTIFACT_KINDS)
-TRAIN_RATE = 0.10
-NOISY_RATE = 0.80
 
 _UP = np.array([0.0, 0.0, 1.0])
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from core.cliargs import HelpFormatter
+from core.cliargs import Commands, HelpFormatter, add_seed
 from core.errors import UserError
 from sim import scene as S
 
@@ -32,7 +32,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "sim.cli:add_bench",
     "sim.cli:add_view",
     "sim.cli:add_wide",
-    "sim.dataset:add_parser",
+    "sim.cli_dataset:add_parser",
 )
 
 #: Colours of the slots in a ``--segmentation`` image (RGB); background is black.
@@ -41,11 +41,11 @@ SEGMENTATION_COLOURS = np.array(
 )
 
 
-def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
+def register(commands: Commands) -> None:
+    sub = commands.add_group(
         "sim",
+        dest="sim_command",
         help="the simulated world: render a view, benchmark, 3-D viewer, datasets",
-        formatter_class=HelpFormatter,
         description=(
             "The MuJoCo simulation of the room, table, targets and prosthetic arm.\n\n"
             "examples:\n"
@@ -54,17 +54,10 @@ def register(subparsers: Any) -> None:
             "  grasp sim view --port 8081\n"
         ),
     )
-    sub = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
     for entry in SUBCOMMANDS:
         module, func = entry.split(":")
         add: Callable[[Any], None] = getattr(importlib.import_module(module), func)
         add(sub)
-
-    def _help(_: argparse.Namespace) -> int:
-        p.print_help()
-        return 2
-
-    p.set_defaults(func=_help)
 
 
 # --------------------------------------------------------------------------- parsing
@@ -412,7 +405,7 @@ def add_wide(sub: Any) -> None:
     )
     p.add_argument("--out", required=True, type=Path, help="PNG file to write")
     p.add_argument("--n", type=int, default=16, help="number of images")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
+    add_seed(p, help="random seed")
     p.add_argument("--size", type=int, default=128, help="image side in pixels")
     p.set_defaults(func=cmd_wide)
 

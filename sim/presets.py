@@ -13,7 +13,10 @@ import dataclasses
 from dataclasses import dataclass
 
 from core.errors import UserError
-from sim.artifacts import NOISY_RATE, TRAIN_RATE
+
+#: Share of frames that get an artifact (Section IV-B): the training splits and "noisy".
+TRAIN_RATE = 0.10
+NOISY_RATE = 0.80
 
 #: Split names, in generation order. ``kind`` of each: the trajectory generator it uses.
 SYTJ_SPLITS: tuple[str, ...] = ("train", "val", "clean", "noisy", "ufbg", "udtg", "insf_train")

@@ -16,3 +16,59 @@ def test_no_command_prints_help_and_fails(capsys) -> None:  # type: ignore[no-un
 def test_module_entry_point_runs() -> None:
     r = subprocess.run([sys.executable, "-m", "grasp", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "grasp" in r.stdout
+
+
+#: What building the parser must not load: each command imports these when it runs.
+HEAVY = ("torch", "mujoco", "fastapi", "sqlalchemy", "matplotlib", "cv2", "pydantic", "serial")
+
+
+def test_help_imports_no_heavy_module() -> None:
+    probe = (
+        "import sys\n"
+        "from grasp.cli import main\n"
+        "try:\n"
+        "    main(['--help'])\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        f"print('loaded:', [m for m in {HEAVY!r} if m in sys.modules])\n"
+    )
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert "usage: grasp" in r.stdout
+    assert r.stdout.strip().splitlines()[-1] == "loaded: []"
+
+
+def test_every_seed_option_refuses_negatives(capsys) -> None:  # type: ignore[no-untyped-def]
+    import pytest
+
+    commands = [
+        ["sim", "dataset", "--out", "x"],
+        ["sim", "wide", "--out", "x"],
+        ["train", "--model", "bmlp", "--data", "d", "--out", "o"],
+        ["calibrate", "--run", "r", "--data", "d"],
+        ["predict", "--run", "r", "--image", "i.png"],
+        ["evaluate", "--run", "r", "--data", "d"],
+        ["pretrain"],
+        ["experiment", "--out", "o"],
+        ["bench", "autonomy"],
+        ["study", "add", "P01"],
+        ["study", "simulate", "--out", "o"],
+    ]
+    for argv in commands:
+        with pytest.raises(SystemExit) as e:
+            main([*argv, "--seed", "-1"])
+        assert e.value.code == 2, argv
+        assert "seed -1 must be >= 0" in capsys.readouterr().err, argv
+
+
+def test_seed_is_defined_once() -> None:
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    packages = ("core", "sim", "models", "hardware", "server", "grasp")
+    defining = sorted(
+        str(p.relative_to(root))
+        for pkg in packages
+        for p in (root / pkg).rglob("*.py")
+        if '"--seed"' in p.read_text()
+    )
+    assert defining == ["core/cliargs.py"]

@@ -2,7 +2,8 @@
 
 ``grasp study simulate --participants N --out DIR`` runs every participant's 24-session
 schedule (:mod:`server.study.protocol`) under shared and manual control and writes the
-Table III analogue. Nothing is a constant: every session time is the sum of what
+Table III analogue (the participant's behaviour: :mod:`server.study.participant`; the
+command line: :mod:`server.cli_study`). Nothing is a constant: every session time is the sum of what
 happened in the simulation, on a simulated clock:
 
 - the **real control path**: :class:`~server.control_loop.ControlLoop` ticking at
@@ -17,35 +18,6 @@ happened in the simulation, on a simulated clock:
   :class:`~server.study.recorder.ConsoleRecorder` attached, so the results come from
   the same statistics code as a real study (``grasp study results --db DIR/study.db``).
 
-One grasp-and-place action of the simulated participant (all times × the participant's
-speed factor; delays × (1 + ``dual_task_slowdown``) because of the counting task):
-
-1. *return* (not for the first action): bring the hand back to rest after the previous
-   placement — a minimum-jerk movement of ``return_m``;
-2. *reaction*: ``reaction_s`` ± ``reaction_sd_s`` before the reach starts;
-3. *reach*: a minimum-jerk human-like reach (``sim.trajectories.human_trial``, centre
-   seat) to the object's column; far-row objects are ``row_spacing_m`` further away
-   (the reach starts that much further back). The recognizer is reset at its start and
-   runs only during the reach and the grasp (during transport the wrist must hold);
-4. *wrist*: in **manual** mode the participant starts rotating ``rotate_delay_s`` after
-   reach onset, holds the arrow key at the unit's manual rate and releases it after
-   overshooting the grasp angle by ``overshoot_frac`` (± ``overshoot_sd``) of the
-   rotation (they anticipate where the wrist stops: the commanded angle plus one tick
-   of motion); after ``correction_delay_s`` they correct (without overshoot) until
-   within ``tolerance_deg``. In **shared** mode they let the unit act; if by
-   ``shared_patience`` of the reach duration (or on arrival) the unit is not taking the
-   wrist to the grasp angle (no rotation, or a wrong angle), they take over after
-   ``correction_delay_s`` with the same motor model — which suspends autonomy for 3 s;
-5. *grasp*: once the hand has arrived and the wrist is within tolerance, after
-   ``grasp_delay_s`` they press space (gripper closes in the arm's gripper time);
-6. *transport and place*: a minimum-jerk movement of ``row_spacing_m`` to the other row,
-   ``grasp_delay_s`` to press space again, the gripper opens; the clinician's split
-   mark is here.
-
-The session time is the sum of the six actions (start → last placement). Movement
-durations use the human-like reach model: ``duration = (0.75 s + 1.1 s/m × distance)``
-× (1 ± 15 %) (``sim.trajectories.GrTjParams``).
-
 Fidelity: by default the loop ticks at the console's 30 Hz of simulated time while the
 participant reaches or rotates (2 Hz while nothing can change) and the forearm camera is
 rendered at the recognizer's own input size, so the recognizer sees what it sees in the
@@ -54,11 +26,9 @@ console; see docs/study.md for the measured run time.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import logging
-import math
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -69,6 +39,7 @@ import numpy as np
 
 from core.errors import UserError
 from models.estimate import Recognizer
+from server.study.participant import SEAT, ParticipantModel, _Session
 from server.study.protocol import (
     OBJECTS,
     SESSIONS_PER_PARTICIPANT,
@@ -86,37 +57,6 @@ class _QuietSkipAhead(logging.Filter):
 
     def filter(self, record: logging.LogRecord) -> bool:
         return "fell" not in record.getMessage()
-
-
-SEAT = 1  # the participant sits at the centre of the row
-
-
-@dataclass
-class ParticipantModel:
-    """The simulated participant (seconds, degrees, metres). See the module docstring."""
-
-    reaction_s: float = 0.30
-    reaction_sd_s: float = 0.06
-    dual_task_slowdown: float = 0.25  # delays × (1 + this) while counting backward
-    rotate_delay_s: float = 0.25  # manual mode: reach onset → start rotating
-    overshoot_frac: float = 0.10
-    overshoot_sd: float = 0.05
-    correction_delay_s: float = 0.30
-    tolerance_deg: float = 8.0
-    shared_patience: float = 0.6  # shared mode: take over when the unit has not acted
-    # by this fraction of the reach duration
-    grasp_delay_s: float = 0.25
-    row_spacing_m: float = 0.20
-    return_m: float = 0.35
-    speed_sd: float = 0.08  # between-participant SD of the speed factor (1 = nominal)
-
-    def validate(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-                raise UserError(f"participant parameter {f.name} must be a number >= 0, got {v}")
-        if self.tolerance_deg <= 0:
-            raise UserError("participant parameter tolerance_deg must be > 0")
 
 
 @dataclass
@@ -171,18 +111,6 @@ class SimConfig:
         return cls(**d, participant=ParticipantModel(**pm))
 
 
-def movement_s(distance_m: float, speed: float, rng: np.random.Generator) -> float:
-    """A minimum-jerk movement's duration (the human-like reach model's rule)."""
-    from sim.trajectories import GrTjParams
-
-    p = GrTjParams()
-    return (
-        (p.duration_base + p.duration_per_metre * distance_m)
-        * (1.0 + p.duration_jitter * rng.uniform(-1.0, 1.0))
-        * speed
-    )
-
-
 # --------------------------------------------------------------------------- the clock
 
 
@@ -194,190 +122,6 @@ class SimClock:
 
     def __call__(self) -> float:
         return self.now
-
-
-# --------------------------------------------------------------------------- key presses
-
-
-@dataclass
-class _Motor:
-    """The participant's hand on the arrow keys: one rotation towards ``goal``."""
-
-    goal: float
-    start_at: float
-    overshoot_deg: float
-    tolerance: float
-    correction_delay: float
-    key: str | None = None
-    release_at_deg: float | None = None
-    pause_until: float | None = None
-    corrections: int = 0
-    done: bool = False
-
-
-@dataclass
-class ActionLog:
-    step: int
-    object: str
-    t_start: float
-    t_reach: float
-    t_arrive: float
-    t_ready: float
-    t_end: float
-    needed_rotation: bool  # the wrist was not at the grasp angle when the action began
-    autonomous: bool  # the unit rotated the wrist to the grasp angle by itself
-    manual_presses: int
-
-
-class _Session:
-    """Runs one session's six actions on the loop; the participant presses keys."""
-
-    def __init__(self, sim: Simulation, mode: Mode, actions: list[Action], speed: float) -> None:
-        self.sim = sim
-        self.mode = mode
-        self.actions = actions
-        self.speed = speed
-        self.rng = sim.rng
-        self.pm = sim.cfg.participant
-        self.slow = 1.0 + self.pm.dual_task_slowdown
-        self.presses = 0
-
-    # -- primitives ---------------------------------------------------------------------
-    def key(self, kind: str, key: str) -> None:
-        self.sim.key(kind, key)
-        if kind == "keydown":
-            self.presses += 1
-
-    def run_until(self, t_end: float) -> None:
-        """Let time pass with no key held and the recognizer off (the wrist holds):
-        the loop ticks at ``idle_hz`` (cheaper), the last step lands on ``t_end``."""
-        self.sim.loop.recognizer = None
-        while self.sim.clock.now < t_end - 1e-9:
-            self.sim.tick(min(1.0 / self.sim.cfg.idle_hz, t_end - self.sim.clock.now))
-
-    def delay(self, mean: float) -> float:
-        return max(0.05, self.rng.normal(mean, self.pm.reaction_sd_s)) * self.slow
-
-    def motor(self, goal: float, start_at: float, *, overshoot: bool) -> _Motor:
-        frac = max(0.0, self.rng.normal(self.pm.overshoot_frac, self.pm.overshoot_sd))
-        here = self.sim.arm_wrist()
-        return _Motor(
-            goal=goal,
-            start_at=start_at,
-            overshoot_deg=frac * abs(goal - here) if overshoot else 0.0,
-            tolerance=self.pm.tolerance_deg,
-            correction_delay=self.delay(self.pm.correction_delay_s),
-        )
-
-    def drive(self, m: _Motor) -> None:
-        """Advance the hand on the keys by one tick's decision."""
-        now = self.sim.clock.now
-        w = self.sim.arm_wrist()
-        if m.done or now < m.start_at:
-            return
-        if m.key is None:
-            if m.pause_until is not None and now < m.pause_until:
-                return
-            err = m.goal - w
-            if abs(err) <= m.tolerance:
-                m.done = True
-                return
-            first = m.pause_until is None
-            m.key = "right" if err > 0 else "left"
-            sign = 1.0 if err > 0 else -1.0
-            extra = m.overshoot_deg if first else 0.0
-            m.release_at_deg = m.goal + sign * extra
-            if not first:
-                m.corrections += 1
-            self.key("keydown", m.key)
-            return
-        # holding: release once the wrist will end past the release point (or at the end
-        # stop). The participant anticipates where it stops: the commanded angle (the
-        # servo follows it) plus the motion until the key-up takes effect (one tick).
-        assert m.release_at_deg is not None
-        sign = 1.0 if m.key == "right" else -1.0
-        cmd = self.sim.unit.command.wrist_deg
-        step = self.sim.cfg.manual_rate_deg_s / self.sim.cfg.rate_hz
-        if sign * (cmd + sign * step - m.release_at_deg) >= 0 or abs(cmd) >= 90.0:
-            self.key("keyup", m.key)
-            m.key = None
-            m.pause_until = now + m.correction_delay
-        else:
-            self.sim.heartbeat()
-
-    # -- one action -----------------------------------------------------------------------
-    def action(self, a: Action, first: bool) -> ActionLog:
-        sim, pm = self.sim, self.pm
-        t_start = sim.clock.now
-        if not first:
-            self.run_until(sim.clock.now + movement_s(pm.return_m, self.speed, self.rng))
-        self.run_until(sim.clock.now + self.delay(pm.reaction_s))
-        goal = a.object.grasp_angle_deg
-        far = a.from_mark.startswith("F")
-        traj = sim.reach(a.column, far=far, speed=self.speed)
-        t_reach = sim.clock.now
-        arrive_at = t_reach + float(traj.meta["duration"])
-        patience_at = t_reach + pm.shared_patience * float(traj.meta["duration"])
-        sim.arm.start_reach(traj)
-        sim.loop.request_reset()
-        motor: _Motor | None = None
-        if self.mode == "manual":
-            motor = self.motor(goal, t_reach + self.delay(pm.rotate_delay_s), overshoot=True)
-        sim.loop.recognizer = sim.recognizer
-        autonomous = False
-        needed = abs(sim.arm_wrist() - goal) > pm.tolerance_deg  # a rotation is needed
-        t_arrive: float | None = None
-        while True:
-            sim.tick()
-            now = sim.clock.now
-            if t_arrive is None and now >= arrive_at:
-                t_arrive = now
-            if motor is not None:
-                self.drive(motor)
-            elif t_arrive is not None or now >= patience_at:
-                # shared mode: is the unit taking the wrist to the grasp angle?
-                cmd = sim.unit.command.wrist_deg
-                if abs(cmd - goal) > 0.5:  # no (or to a wrong angle): take over
-                    motor = self.motor(
-                        goal, now + self.delay(pm.correction_delay_s), overshoot=True
-                    )
-                elif t_arrive is not None and abs(sim.arm_wrist() - goal) <= pm.tolerance_deg:
-                    autonomous = needed
-                    break
-            if (
-                t_arrive is not None
-                and motor is not None
-                and motor.done
-                and abs(sim.arm_wrist() - goal) <= pm.tolerance_deg
-            ):
-                break
-            if now - t_reach > 30.0:
-                raise RuntimeError("simulated participant could not reach the grasp angle")
-        t_ready = sim.clock.now
-        # grasp, transport, place
-        self.run_until(t_ready + self.delay(pm.grasp_delay_s))
-        self.key("keydown", "space")
-        sim.tick()
-        self.key("keyup", "space")
-        self.run_until(sim.clock.now + sim.gripper_s)
-        self.run_until(sim.clock.now + movement_s(pm.row_spacing_m, self.speed, self.rng))
-        self.run_until(sim.clock.now + self.delay(pm.grasp_delay_s))
-        self.key("keydown", "space")
-        sim.tick()
-        self.key("keyup", "space")
-        self.run_until(sim.clock.now + sim.gripper_s)
-        return ActionLog(
-            step=a.step,
-            object=a.object.name,
-            t_start=t_start,
-            t_reach=t_reach,
-            t_arrive=arrive_at,
-            t_ready=t_ready,
-            t_end=sim.clock.now,
-            needed_rotation=needed,
-            autonomous=autonomous,
-            manual_presses=self.presses,
-        )
 
 
 class Simulation:
@@ -683,86 +427,3 @@ def simulate_study(
     finally:
         arm_log.removeFilter(quiet)
         sim.close()
-
-
-# --------------------------------------------------------------------------- CLI
-
-
-def cmd_simulate(args: argparse.Namespace) -> int:
-    from server.study.schemas import Results
-    from server.study.stats import markdown_table
-
-    cfg = SimConfig()
-    if args.params is not None:
-        try:
-            data = json.loads(Path(args.params).read_text())
-        except (OSError, ValueError) as e:
-            raise UserError(f"cannot read --params {args.params}: {e}") from e
-        cfg = SimConfig.from_json(data)
-    cfg.participants = args.participants
-    if args.seed is not None:
-        cfg.seed = args.seed
-    for name in ("rate_hz", "image_size", "mc_samples", "max_sessions"):
-        v = getattr(args, name)
-        if v is not None:
-            setattr(cfg, name, v)
-    cfg.validate()
-    rec, run = resolve_recognizer(
-        args.run, args.checkpoints, args.model, cfg.mc_samples, args.backbone
-    )
-    summary = simulate_study(cfg, rec, Path(args.out), run=run, progress=not args.no_progress)
-    print(markdown_table(Results.model_validate(summary["results"])), end="")
-    print(f"written: {args.out}/table.md, results.csv, results.json, study.db")
-    return 0
-
-
-def register_simulate(
-    ssub: argparse._SubParsersAction[argparse.ArgumentParser], fmt: type[argparse.HelpFormatter]
-) -> None:
-    p = ssub.add_parser(
-        "simulate",
-        help="run the whole study protocol in the sim with simulated participants",
-        formatter_class=fmt,
-        description=(
-            "Run every participant's 24 sessions in the simulator (real control loop,\n"
-            "simulated arm, trained recognizer, wrist control unit) with a simulated\n"
-            "participant, under shared and manual control; write the Table III analogue\n"
-            "(table.md, results.csv, results.json) and the session store (study.db).\n"
-            "Participant parameters: docs/study.md; override them with --params FILE.json.\n\n"
-            "examples:\n"
-            "  grasp study simulate --participants 2 --out sim-study --run runs/bmlp\n"
-            "  grasp study simulate --participants 4 --out s4 --seed 3 --params p.json\n"
-        ),
-    )
-    p.add_argument("--participants", type=int, default=2, help="simulated participants")
-    p.add_argument("--out", type=Path, required=True, help="output folder (new)")
-    p.add_argument("--seed", type=int, default=None, help="seed (default 0)")
-    p.add_argument("--run", type=Path, default=None, help="trained run folder (grasp train)")
-    p.add_argument(
-        "--checkpoints", type=Path, default=Path("models/checkpoints"), help="shipped models"
-    )
-    p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp", help="shipped model")
-    p.add_argument(
-        "--backbone", type=Path, default=None, help="backbone file the run was trained on"
-    )
-    p.add_argument("--params", type=Path, default=None, help="JSON with SimConfig fields")
-    p.add_argument(
-        "--rate", dest="rate_hz", type=float, default=None, help="loop rate, Hz (30, the console's)"
-    )
-    p.add_argument(
-        "--image-size",
-        dest="image_size",
-        type=int,
-        default=None,
-        help="camera render px (default: the recognizer's input size)",
-    )
-    p.add_argument("--mc-samples", dest="mc_samples", type=int, default=None, help="T (100)")
-    p.add_argument(
-        "--sessions",
-        dest="max_sessions",
-        type=int,
-        default=None,
-        help="sessions per participant (24)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=cmd_simulate)

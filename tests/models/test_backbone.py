@@ -4,8 +4,9 @@ import torch
 
 from core.errors import UserError
 from models.backbone import FEATURE_ATOL, FEATURE_RTOL, Backbone, fuse_conv_bn
+from models.catalog import DEFAULT_CHECKPOINT
 from models.mobilenetv2 import PooledFeatures, mobilenet_v2
-from models.weights import DEFAULT_CHECKPOINT, IMAGENET_NORMALIZE, save_checkpoint
+from models.weights import IMAGENET_NORMALIZE, save_checkpoint
 
 
 @pytest.fixture(scope="module")

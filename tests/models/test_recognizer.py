@@ -7,9 +7,10 @@ import torch
 from core.errors import UserError
 from core.frame import Frame
 from models.calibration import Calibrator
+from models.catalog import HEAD_KINDS
 from models.checkpoint import CheckpointError, RunConfig, save_calibrator, save_run
 from models.estimate import Estimate, Recognizer
-from models.heads import HEAD_KINDS, HeadSpec, build_head
+from models.heads import HeadSpec, build_head
 from models.mc import FAST_PATH_ATOL, MCSampler, draw_masks, reference_samples
 from models.recognizer import load_recognizer
 from models.uncertainty import softmax

@@ -6,13 +6,14 @@ import cv2
 import numpy as np
 import pytest
 
+from core.cliargs import Commands
 from core.errors import UserError
 from sim import cli as sim_cli
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="grasp")
-    sim_cli.register(parser.add_subparsers(dest="command"))
+    sim_cli.register(Commands(parser, dest="command", metavar="COMMAND"))
     return parser
 
 
