@@ -20,8 +20,8 @@ Viser's own control panel is minimized and its logo and share button hidden: the
 console shows the same numbers.
 
 Offline: the pinned viser wheel ships its web client prebuilt and, installed
-non-editable, only checks that the build exists; :func:`sim.viewer.check_viser_offline` refuses to
-start when viser would try to build (and download) its client instead.
+non-editable, only checks that the build exists; :func:`sim.viewer.check_viser_offline`
+refuses to start when viser would try to build (and download) its client instead.
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ from server.auth.deps import (
 from server.auth.lease import CONTROL_ROLES, LeaseError, LeaseState
 from server.auth.service import LoginRefused, Principal
 from server.protocol import MAX_INT
+from server.roles import Role
 
 router = APIRouter(prefix="/api", tags=["auth"])
 
@@ -35,7 +36,7 @@ class LoginRequest(BaseModel):
 
 class Me(BaseModel):
     username: str
-    role: str
+    role: Role
     expires_at: float = Field(description="session expiry, unix seconds")
     can_control: bool
     holds_lease: bool
@@ -65,13 +66,30 @@ class AuditItem(BaseModel):
     detail: dict[str, Any] | None
 
 
+#: The models of these routes that the browser uses (``server.tsgen`` generates them).
+API_MODELS: tuple[type[BaseModel], ...] = (
+    LoginRequest,
+    Me,
+    LoginResponse,
+    Lease,
+    HandoverRequest,
+    AuditItem,
+)
+
+#: Literal type aliases of these routes exported to TypeScript.
+API_ALIASES: dict[str, Any] = {"Role": Role}
+
+
 def _me(p: Principal, auth: AuthDep) -> Me:
-    return Me(
-        username=p.username,
-        role=p.role,
-        expires_at=p.expires_at,
-        can_control=p.role in CONTROL_ROLES,
-        holds_lease=auth.lease.holds(p.username),
+    # validated: a role outside ROLES (a hand-edited database) is an error, not sent on
+    return Me.model_validate(
+        {
+            "username": p.username,
+            "role": p.role,
+            "expires_at": p.expires_at,
+            "can_control": p.role in CONTROL_ROLES,
+            "holds_lease": auth.lease.holds(p.username),
+        }
     )
 
 

@@ -146,3 +146,27 @@ class ParticipantResult(BaseModel):
 class Results(BaseModel):
     participants: list[ParticipantResult]
     overall_improvement_pct: float | None
+
+
+#: The models of the study API that the browser uses (``server.tsgen`` generates them).
+API_MODELS: tuple[type[BaseModel], ...] = (
+    ParticipantCreate,
+    ParticipantUpdate,
+    Instruction,
+    SessionSummary,
+    Participant,
+    ParticipantDetail,
+    SessionStart,
+    CountingErrorIn,
+    NoteIn,
+    CountingError,
+    Event,
+    Split,
+    SessionDetail,
+    ResultRow,
+    ParticipantResult,
+    Results,
+)
+
+#: Literal type aliases of the study API exported to TypeScript.
+API_ALIASES: dict[str, Any] = {"Mode": Mode, "SessionStatus": SessionStatus}

@@ -2,9 +2,10 @@
 
 ``grasp study simulate --participants N --out DIR`` runs every participant's 24-session
 schedule (:mod:`server.study.protocol`) under shared and manual control and writes the
-Table III analogue (the participant's behaviour: :mod:`server.study.participant`; the
-command line: :mod:`server.cli_study`). Nothing is a constant: every session time is the sum of what
-happened in the simulation, on a simulated clock:
+Table III analogue. This module is the harness; the participant's behaviour is in
+:mod:`server.study.participant` and the command line in :mod:`server.cli_study`. Nothing
+is a constant: every session time is the sum of what happened in the simulation, on a
+simulated clock:
 
 - the **real control path**: :class:`~server.control_loop.ControlLoop` ticking at
   ``rate_hz`` over a :class:`~hardware.sim_arm.SimArm` (MuJoCo renders of the forearm

@@ -1,3 +1,4 @@
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -59,3 +60,38 @@ def test_translation_of_schema_constructs() -> None:
 def test_unexported_nested_model_is_an_error() -> None:
     with pytest.raises(tsgen.SchemaError):
         tsgen.generate([Outer], {}, {})
+
+
+def _declared_types(text: str) -> set[str]:
+    return set(re.findall(r"^\s*(?:export\s+)?(?:interface|type)\s+([A-Za-z_]\w*)", text, re.M))
+
+
+def test_the_browser_declares_no_copy_of_a_generated_type() -> None:
+    generated = _declared_types((ROOT / "web/src/generated/protocol.ts").read_text())
+    assert {"Me", "Lease", "SessionDetail", "Participant", "Event", "Role"} <= generated
+    copies = {
+        str(p.relative_to(ROOT)): sorted(_declared_types(p.read_text()) & generated)
+        for p in (ROOT / "web" / "src").rglob("*.ts")
+        if "generated" not in p.parts
+    }
+    assert {k: v for k, v in copies.items() if v} == {}
+
+
+def test_generated_api_types_follow_the_server() -> None:
+    text = tsgen.generate()
+    event = text[text.index("export interface Event {") :]
+    assert "  wall: string;" in event[: event.index("}")]
+    me = text[text.index("export interface Me {") :]
+    assert '  role: "admin" | "clinician" | "operator" | "observer";' in me[: me.index("}")]
+    assert "export type ControlReply = ControlAck | ErrorMessage;" in text
+
+
+def test_two_models_of_one_name_are_an_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    class Me(BaseModel):  # another model named like the auth API's Me
+        x: int
+
+    import server.protocol
+
+    monkeypatch.setattr(server.protocol, "WIRE_MODELS", (*server.protocol.WIRE_MODELS, Me))
+    with pytest.raises(tsgen.SchemaError, match="two models named Me"):
+        tsgen.browser_types()

@@ -25,12 +25,11 @@ import {
   stopRun,
   telemetryView,
 } from "./wire";
-import type { HelloMessage, Key, TargetInfo, TelemetryView } from "./wire";
-import type { ViewPreset } from "./generated/protocol";
+import type { HelloMessage, TargetInfo, TelemetryView } from "./wire";
+import type { ControlReply, Me, ViewPreset } from "./generated/protocol";
 import { ReconnectingSocket } from "./ws";
 import type { ConnState } from "./ws";
 import { canControl, getMe, renderNav } from "./common/auth";
-import type { Me } from "./common/auth";
 import { HttpError } from "./common/http";
 import { LeaseWidget } from "./common/lease";
 
@@ -182,18 +181,13 @@ function main(me: Me | null): void {
     path: "/ws/control",
     onMessage: (data) => {
       try {
-        const reply = JSON.parse(data) as {
-          type?: string;
-          ok?: boolean;
-          error?: string | null;
-          released?: Key[];
-        };
+        const reply = JSON.parse(data) as ControlReply;
         // The server's fail-safe released keys (our messages arrived late): show it and
         // press again what is still held down here.
         if (reply.type === "ack" && reply.released !== undefined && reply.released.length > 0) {
           manual.serverReleased(reply.released);
         }
-        if ((reply.type === "ack" && reply.ok === false) || reply.type === "error") {
+        if ((reply.type === "ack" && !reply.ok) || reply.type === "error") {
           setText(status, controlError(reply.error ?? "rejected"));
           status.classList.add("error");
         }

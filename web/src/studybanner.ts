@@ -5,15 +5,7 @@
 
 import { byTestId, setData, setText } from "./dom";
 import { HttpError, get } from "./common/http";
-import type { Mode } from "./wire";
-
-interface CurrentSession {
-  id: number;
-  participant_code: string;
-  ordinal: number;
-  mode: Mode;
-  marks: number;
-}
+import type { Mode, SessionDetail as CurrentSession } from "./generated/protocol";
 
 export class StudyBanner {
   private readonly el = byTestId("study-banner");

@@ -1,18 +1,7 @@
 // Who is signed in (GET /api/me), signing out, and the navigation bar every page shows.
 
+import type { Me } from "../generated/protocol";
 import { HttpError, get, post } from "./http";
-
-export type Role = "admin" | "clinician" | "operator" | "observer";
-
-export interface Me {
-  username: string;
-  role: Role;
-  /** Session expiry, unix seconds. */
-  expires_at?: number;
-  /** The role may hold the control lease. */
-  can_control?: boolean;
-  holds_lease?: boolean;
-}
 
 /** May run study sessions (start, mark, stop, add participants). */
 export function canRunStudy(me: Me | null): boolean {
@@ -21,7 +10,7 @@ export function canRunStudy(me: Me | null): boolean {
 
 /** May drive the arm (needs the control lease as well). */
 export function canControl(me: Me | null): boolean {
-  return me === null || (me.can_control ?? me.role !== "observer");
+  return me === null || me.can_control;
 }
 
 /**

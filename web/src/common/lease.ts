@@ -3,15 +3,8 @@
 
 import { byTestId, setData, setText } from "../dom";
 import { canControl } from "./auth";
-import type { Me } from "./auth";
+import type { Lease as LeaseState, Me } from "../generated/protocol";
 import { HttpError, get, post } from "./http";
-
-export interface LeaseState {
-  holder: string | null;
-  since: number | null;
-  pending: string | null;
-  you_hold?: boolean;
-}
 
 export class LeaseWidget {
   private readonly root = byTestId("lease");

@@ -1,127 +1,15 @@
 // The study REST API (docs/study.md) as typed calls, and the protocol facts the
 // screens show: six grasp-and-place actions per session, instructions, progress.
 
+import type {
+  Mode,
+  Participant,
+  ParticipantDetail,
+  Results,
+  SessionDetail,
+  SessionSummary,
+} from "../generated/protocol";
 import { get, post, request } from "./http";
-
-export type Mode = "shared" | "manual";
-export type SessionStatus = "scheduled" | "running" | "completed" | "incomplete" | "interrupted" | "redone";
-
-export interface SessionEvent {
-  seq: number;
-  t: number;
-  wall?: string;
-  kind: string;
-  data: Record<string, unknown>;
-}
-
-/** What the operator screen shows: which object goes to which mark. */
-export interface ServerInstruction {
-  step: number;
-  of: number;
-  object: string;
-  grasp_angle_deg: number;
-  from_mark: string;
-  to_mark: string;
-  text: string;
-}
-
-export interface Split {
-  step: number;
-  /** Session time of the mark (s). */
-  t: number;
-  /** Since the previous mark (or the start). */
-  split_s: number;
-}
-
-export interface CountingError {
-  seq: number;
-  t: number;
-  note: string;
-}
-
-/** A session as the list endpoints give it (``SessionSummary``). */
-export interface StudySession {
-  id: number;
-  participant_id: number;
-  ordinal: number;
-  attempt: number;
-  mode: Mode;
-  set_index: number;
-  /** permutation[k]: the near-row column (0..2) object k starts on. */
-  permutation: number[];
-  /** The objects on the near-row marks N1 N2 N3 (left to right) at the start. */
-  near_row: string[];
-  start_number: number;
-  status: SessionStatus;
-  started_at: string | null;
-  stopped_at: string | null;
-  /** The session's time: session time of the sixth mark (null unless completed). */
-  duration_s: number | null;
-  /** Session time when Stop was pressed. */
-  stop_s: number | null;
-  counting_errors: number;
-  marks: number;
-}
-
-/** ``GET /api/sessions/{id}`` and the session actions (``SessionDetail``). */
-export interface SessionDetail extends StudySession {
-  participant_code: string;
-  /** null when all six actions are marked. */
-  instruction: ServerInstruction | null;
-  /** The live marks (undone ones left out). */
-  splits: Split[];
-  /** Counting errors that are not undone, with their newest note. */
-  counting_error_list: CountingError[];
-  /** Running, with a mark or counting error to undo. */
-  can_undo: boolean;
-  events: SessionEvent[];
-  /** The first numbers of the dual task. */
-  counting: number[];
-}
-
-export interface Participant {
-  id: number;
-  code: string;
-  index: number;
-  seed: number;
-  first_mode: Mode;
-  notes: string;
-  created_at: string;
-  /** Completed sessions (of ``total``). */
-  completed: number;
-  total: number;
-}
-
-export interface ParticipantDetail extends Participant {
-  /** Every attempt, in schedule order. */
-  schedule: StudySession[];
-  next_session: StudySession | null;
-}
-
-export interface ResultRow {
-  participant_id: number;
-  participant_code: string;
-  mode: Mode;
-  n: number;
-  n_used: number;
-  mean_s: number | null;
-  sd_s: number | null;
-  times_s: number[];
-}
-
-export interface ParticipantResult {
-  participant_id: number;
-  participant_code: string;
-  shared: ResultRow;
-  manual: ResultRow;
-  /** (manual − shared) / manual × 100 */
-  improvement_pct: number | null;
-}
-
-export interface Results {
-  participants: ParticipantResult[];
-  overall_improvement_pct: number | null;
-}
 
 /** Sessions per participant: 12 per mode, two modes. */
 export const SESSIONS_PER_MODE = 12;
@@ -140,15 +28,15 @@ export interface Progress {
   done: number;
   total: number;
   byMode: Record<Mode, number>;
-  next: StudySession | null;
-  running: StudySession | null;
-  interrupted: StudySession[];
+  next: SessionSummary | null;
+  running: SessionSummary | null;
+  interrupted: SessionSummary[];
   /** Stopped before the sixth mark: not counted until redone. */
-  incomplete: StudySession[];
+  incomplete: SessionSummary[];
 }
 
 /** Counts completed sessions and finds the next one to run (lowest scheduled ordinal). */
-export function progress(sessions: readonly StudySession[]): Progress {
+export function progress(sessions: readonly SessionSummary[]): Progress {
   const live = sessions.filter((s) => s.status !== "redone");
   const done = live.filter((s) => s.status === "completed");
   const byMode: Record<Mode, number> = { shared: 0, manual: 0 };

@@ -3,7 +3,7 @@
 
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
-import type { SessionEvent } from "../common/study";
+import type { Event as SessionEvent } from "../generated/protocol";
 
 export interface TraceData {
   t: number[];

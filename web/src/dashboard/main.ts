@@ -6,10 +6,17 @@ import "../style.css";
 import "../common/pages.css";
 import { byTestId, setData, setText } from "../dom";
 import { canRunStudy, getMe, renderNav } from "../common/auth";
-import type { Me } from "../common/auth";
 import { button, el, typing } from "../common/el";
 import { ACTIONS_PER_SESSION, SESSIONS_PER_MODE, api, clock, instructionText, progress } from "../common/study";
-import type { Mode, ParticipantDetail, Results, SessionDetail, StudySession } from "../common/study";
+import type {
+  Event as SessionEvent,
+  Me,
+  Mode,
+  ParticipantDetail,
+  Results,
+  SessionDetail,
+  SessionSummary,
+} from "../generated/protocol";
 import { DetailTrace, traceData } from "./detail";
 import { renderBars } from "./plot";
 import type { BarGroup } from "./plot";
@@ -34,16 +41,16 @@ function elapsed(s: SessionDetail): number | null {
   const sixth = s.splits[ACTIONS_PER_SESSION - 1];
   if (sixth !== undefined) return sixth.t;
   if (s.status !== "running") return s.duration_s ?? s.stop_s;
-  let last: { t: number; wall?: string } | null = null;
-  for (const e of s.events) if (e.wall !== undefined && (last === null || e.t >= last.t)) last = e;
-  if (last?.wall !== undefined) return Math.max(0, last.t + (Date.now() - wallMs(last.wall)) / 1000);
+  let last: SessionEvent | null = null;
+  for (const e of s.events) if (last === null || e.t >= last.t) last = e;
+  if (last !== null) return Math.max(0, last.t + (Date.now() - wallMs(last.wall)) / 1000);
   return s.started_at === null ? null : Math.max(0, (Date.now() - wallMs(s.started_at)) / 1000);
 }
 
 /** How long a two-step action (stop early, redo a completed session) stays armed. */
 const CONFIRM_MS = 5000;
 
-function sessionTime(s: StudySession): string {
+function sessionTime(s: SessionSummary): string {
   if (s.duration_s !== null) return `${s.duration_s.toFixed(1)} s`;
   return s.status === "incomplete" ? "–" : "";
 }
@@ -417,7 +424,7 @@ class Dashboard {
 
   /** Redo: interrupted and incomplete sessions at once; a completed one (its time
    *  would leave the results) only after a second click. */
-  private redoButton(s: StudySession): HTMLButtonElement {
+  private redoButton(s: SessionSummary): HTMLButtonElement {
     const armed = this.redoArmed !== null && this.redoArmed.id === s.id && Date.now() < this.redoArmed.until;
     const b = button(`redo-${s.id}`, armed ? "Confirm redo" : "Redo", () => {
       if (s.status === "completed" && !(this.redoArmed?.id === s.id && Date.now() < this.redoArmed.until)) {

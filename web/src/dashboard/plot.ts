@@ -1,7 +1,7 @@
 // Table III as grouped SVG bars: mean session time per participant, shared beside
 // manual, with ±1 SD whiskers. Plain SVG so it scales and prints without a chart lib.
 
-import type { Mode } from "../common/study";
+import type { Mode } from "../generated/protocol";
 
 export interface BarGroup {
   label: string;

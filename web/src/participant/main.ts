@@ -6,7 +6,7 @@ import "../style.css";
 import "../common/pages.css";
 import { byTestId, setData, setText } from "../dom";
 import { ACTIONS_PER_SESSION, api, instructionText } from "../common/study";
-import type { SessionDetail } from "../common/study";
+import type { SessionDetail } from "../generated/protocol";
 
 const POLL_MS = 500;
 
