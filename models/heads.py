@@ -31,7 +31,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from models.names import HEAD_KINDS
+from models.catalog import BAYESIAN_KINDS, HEAD_KINDS
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,7 +58,7 @@ class HeadSpec:
     @property
     def bayesian(self) -> bool:
         """MC-dropout sampling at inference and a log σ² output."""
-        return self.kind in ("bmlp", "bgru")
+        return self.kind in BAYESIAN_KINDS
 
     @property
     def recurrent(self) -> bool:

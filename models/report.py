@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 
 from core.atomic import write_bytes_atomic, write_json_atomic
+from models.catalog import BAYESIAN_KINDS, HEAD_KINDS, display_name
 from models.decision import DecisionSweep, bin_by_npc
-from models.names import BAYESIAN_KINDS, HEAD_KINDS, display_name
 
 __all__ = [
     "BASELINE_MODELS",

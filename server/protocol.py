@@ -31,12 +31,9 @@ from server.vocabulary import (
     SUSPEND_S,
     THRESHOLD,
     AutonomyStateName,
-    Hysteresis,
     Key,
     Mode,
     ModelName,
-    SuspendS,
-    Threshold,
 )
 
 PROTOCOL_VERSION = 1
@@ -54,6 +51,11 @@ class _Input(_Wire):
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
+
+#: Strict range checks of input models, with the range in the message (server.vocabulary).
+Threshold = Annotated[float, THRESHOLD.validator()]
+SuspendS = Annotated[float, SUSPEND_S.validator()]
+Hysteresis = Annotated[float, HYSTERESIS.validator()]
 
 #: Upper bound of every integer a client sends (ids, seeds, targets): SQLite's INTEGER.
 MAX_INT = 2**63 - 1

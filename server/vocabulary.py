@@ -2,7 +2,8 @@
 names, and the allowed range of every operator setting (θ, override hold, hysteresis,
 dwell, manual rate, heartbeat timeout, grasp angles).
 
-The wire protocol (``server.protocol``), the console configuration (``server.settings``),
+Imports no pydantic at module level (the command line's help reads it). The wire
+protocol (``server.protocol``), the console configuration (``server.settings``),
 the wrist control unit (``server.control.wrist``) and the study code import these; none
 of them writes a limit of its own.
 """
@@ -12,13 +13,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
-from pydantic import AfterValidator, Field
-from pydantic.config import JsonDict
-from pydantic_core import PydanticCustomError
+from models.catalog import BAYESIAN_KINDS, BayesianKind
 
-from models.names import BAYESIAN_KINDS, BayesianKind
+if TYPE_CHECKING:  # pydantic is imported by the methods that need it: the command
+    from pydantic import AfterValidator  # line's help reads this module without it
+    from pydantic.config import JsonDict
 
 #: ``shared``: the paper's shared control; ``manual``: autonomy off (θ acts as 1).
 Mode = Literal["shared", "manual"]
@@ -28,7 +29,7 @@ MODES: tuple[Mode, ...] = get_args(Mode)
 Key = Literal["space", "left", "right"]
 KEYS: tuple[Key, ...] = get_args(Key)
 
-#: Models the console runs: the Bayesian heads (``models.names``).
+#: Models the console runs: the Bayesian heads (``models.catalog``).
 ModelName = BayesianKind
 MODEL_NAMES: tuple[ModelName, ...] = BAYESIAN_KINDS
 
@@ -63,6 +64,8 @@ class Limit:
 
     def field(self, default: Any = ..., *, description: str | None = None) -> Any:
         """A pydantic ``Field`` with this range (``ge``/``gt`` and ``le``)."""
+        from pydantic import Field
+
         bound = {"gt": self.lo} if self.lo_open else {"ge": self.lo}
         return Field(default, le=self.hi, description=description, **bound)  # type: ignore[call-overload]
 
@@ -73,6 +76,8 @@ class Limit:
 
     def validator(self) -> AfterValidator:
         """An after-validator that refuses (never clamps) out-of-range values."""
+        from pydantic import AfterValidator
+        from pydantic_core import PydanticCustomError
 
         def check(v: float) -> float:
             if not self.contains(v):
@@ -95,8 +100,3 @@ DWELL_FRAMES = Limit(1, 30, "dwell_frames")
 MANUAL_RATE_DEG_S = Limit(0.0, 720.0, "manual wrist rate", " deg/s", lo_open=True)
 HEARTBEAT_TIMEOUT_S = Limit(0.0, 5.0, "heartbeat timeout", " s", lo_open=True)
 GRASP_ANGLE_DEG = Limit(-90.0, 90.0, "grasp angle", " deg")
-
-#: ``Annotated`` types for input models: strict range checks with the message above.
-Threshold = Annotated[float, THRESHOLD.validator()]
-SuspendS = Annotated[float, SUSPEND_S.validator()]
-Hysteresis = Annotated[float, HYSTERESIS.validator()]

@@ -12,8 +12,8 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
+from server.auth.cookies import clear_session_cookie, set_session_cookie
 from server.auth.deps import (
-    COOKIE,
     Admin,
     AuthDep,
     Controller,
@@ -23,6 +23,7 @@ from server.auth.deps import (
 from server.auth.lease import CONTROL_ROLES, LeaseError, LeaseState
 from server.auth.service import LoginRefused, Principal
 from server.protocol import MAX_INT
+from server.roles import Role
 
 router = APIRouter(prefix="/api", tags=["auth"])
 
@@ -35,7 +36,7 @@ class LoginRequest(BaseModel):
 
 class Me(BaseModel):
     username: str
-    role: str
+    role: Role
     expires_at: float = Field(description="session expiry, unix seconds")
     can_control: bool
     holds_lease: bool
@@ -65,25 +66,30 @@ class AuditItem(BaseModel):
     detail: dict[str, Any] | None
 
 
+#: The models of these routes that the browser uses (``server.tsgen`` generates them).
+API_MODELS: tuple[type[BaseModel], ...] = (
+    LoginRequest,
+    Me,
+    LoginResponse,
+    Lease,
+    HandoverRequest,
+    AuditItem,
+)
+
+#: Literal type aliases of these routes exported to TypeScript.
+API_ALIASES: dict[str, Any] = {"Role": Role}
+
+
 def _me(p: Principal, auth: AuthDep) -> Me:
-    return Me(
-        username=p.username,
-        role=p.role,
-        expires_at=p.expires_at,
-        can_control=p.role in CONTROL_ROLES,
-        holds_lease=auth.lease.holds(p.username),
-    )
-
-
-def set_session_cookie(response: Response, request: Request, token: str, p: Principal) -> None:
-    response.set_cookie(
-        COOKIE,
-        token,
-        max_age=max(1, int(p.expires_at - dt.datetime.now(dt.UTC).timestamp())),
-        httponly=True,
-        samesite="strict",
-        secure=request.url.scheme == "https",
-        path="/",
+    # validated: a role outside ROLES (a hand-edited database) is an error, not sent on
+    return Me.model_validate(
+        {
+            "username": p.username,
+            "role": p.role,
+            "expires_at": p.expires_at,
+            "can_control": p.role in CONTROL_ROLES,
+            "holds_lease": auth.lease.holds(p.username),
+        }
     )
 
 
@@ -104,7 +110,7 @@ def login(body: LoginRequest, request: Request, response: Response, auth: AuthDe
                 headers={"Retry-After": str(max(1, round(e.retry_after_s)))},
             ) from None
         raise HTTPException(status_code=401, detail=str(e)) from None
-    set_session_cookie(response, request, token, p)
+    set_session_cookie(response, token, p.expires_at, https=request.url.scheme == "https")
     return LoginResponse(**_me(p, auth).model_dump(), token=token)
 
 
@@ -113,7 +119,7 @@ def logout(user: CurrentUser, request: Request, auth: AuthDep) -> Response:
     """Revoke this session and clear the cookie."""
     auth.logout(user, client=client_address(request))
     response = Response(status_code=204)
-    response.delete_cookie(COOKIE, path="/", httponly=True, samesite="strict")
+    clear_session_cookie(response, https=request.url.scheme == "https")
     return response
 
 

@@ -9,8 +9,8 @@ import pytest
 from pydantic import ValidationError
 
 from core.errors import UserError
+from models.catalog import BAYESIAN_KINDS
 from models.heads import HEAD_KINDS
-from models.names import BAYESIAN_KINDS
 from server.control.wrist import WristConfig, WristConfigError
 from server.protocol import Settings, SettingsUpdate
 from server.settings import load_config
