@@ -182,19 +182,42 @@ def _alias_ts(tp: Any) -> str:
     return ts_type(TypeAdapter(tp).json_schema())
 
 
+def browser_constants() -> dict[str, Any]:
+    """Values the browser checks before it sends (``server.vocabulary``): the model names
+    and the range of every operator setting, so the page refuses what the server would."""
+    from server import vocabulary as v
+
+    limits = {
+        "threshold": v.THRESHOLD,
+        "suspend_s": v.SUSPEND_S,
+        "hysteresis": v.HYSTERESIS,
+        "dwell_frames": v.DWELL_FRAMES,
+    }
+    return {
+        "MODEL_NAMES": list(v.MODEL_NAMES),
+        "LIMITS": {
+            k: {"min": lim.lo, "max": lim.hi, "what": lim.what, "unit": lim.unit.strip()}
+            for k, lim in limits.items()
+        },
+    }
+
+
 def generate(
     models: Sequence[type[BaseModel]] | None = None,
     unions: Unions | None = None,
     aliases: Mapping[str, Any] | None = None,
     *,
+    constants: Mapping[str, Any] | None = None,
     version: int = protocol.PROTOCOL_VERSION,
 ) -> str:
     """The full TypeScript module text for the given models (default: those of
-    :func:`browser_types`)."""
+    :func:`browser_types`, with the :func:`browser_constants`)."""
     if models is None:
         models, default_unions, default_aliases = browser_types()
         unions = default_unions if unions is None else unions
         aliases = default_aliases if aliases is None else aliases
+        constants = browser_constants() if constants is None else constants
+    constants = {} if constants is None else constants
     unions = {} if unions is None else unions
     aliases = {} if aliases is None else aliases
     _, top = models_json_schema([(m, "validation") for m in models], ref_template="#/$defs/{model}")
@@ -203,7 +226,10 @@ def generate(
     missing = [n for n in defs if n not in names]
     if missing:
         raise SchemaError(f"models referenced but not exported: {', '.join(missing)}")
-    out = [HEADER, f"export const PROTOCOL_VERSION = {version};", ""]
+    out = [HEADER, f"export const PROTOCOL_VERSION = {version};"]
+    for cname, value in constants.items():
+        out.append(f"export const {cname} = {json.dumps(value, ensure_ascii=False)} as const;")
+    out.append("")
     for alias, tp in aliases.items():
         out.append(f"export type {alias} = {_alias_ts(tp)};")
     out.append("")

@@ -95,3 +95,13 @@ def test_two_models_of_one_name_are_an_error(monkeypatch: pytest.MonkeyPatch) ->
     monkeypatch.setattr(server.protocol, "WIRE_MODELS", (*server.protocol.WIRE_MODELS, Me))
     with pytest.raises(tsgen.SchemaError, match="two models named Me"):
         tsgen.browser_types()
+
+
+def test_the_browser_gets_the_model_names_and_setting_ranges_of_the_vocabulary() -> None:
+    from server import vocabulary
+
+    consts = tsgen.browser_constants()
+    assert consts["MODEL_NAMES"] == list(vocabulary.MODEL_NAMES)
+    assert consts["LIMITS"]["suspend_s"]["max"] == vocabulary.SUSPEND_S.hi
+    assert consts["LIMITS"]["threshold"] == {"min": 0.0, "max": 1.0, "what": "θ", "unit": ""}
+    assert 'export const MODEL_NAMES = ["bmlp", "bgru"] as const;' in tsgen.generate()

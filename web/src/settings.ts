@@ -5,14 +5,16 @@
 
 import { putSettings } from "./api";
 import { byTestId, setText } from "./dom";
-import { MODEL_NAMES } from "./wire";
+import { LIMITS, MODEL_NAMES } from "./wire";
 import type { Mode, ModelName, Settings, SettingsUpdate } from "./wire";
 
 const THETA_STEP = 0.002;
+const THETA = LIMITS.threshold;
+const SUSPEND = LIMITS.suspend_s;
 
-/** θ on the slider's grid; only for values already checked to lie in [0, 1]. */
+/** θ on the slider's grid; only for values already checked to lie in its range. */
 export function roundTheta(v: number): number {
-  const clamped = Math.max(0, Math.min(1, v));
+  const clamped = Math.max(THETA.min, Math.min(THETA.max, v));
   return Math.round(clamped / THETA_STEP) * THETA_STEP;
 }
 
@@ -29,6 +31,12 @@ export class SettingsPanel {
   private mode: Mode = "shared";
 
   constructor() {
+    for (const input of [this.slider, this.number]) {
+      input.min = String(THETA.min);
+      input.max = String(THETA.max);
+    }
+    this.suspend.min = String(SUSPEND.min);
+    this.suspend.max = String(SUSPEND.max);
     this.model.replaceChildren(...MODEL_NAMES.map((m: ModelName) => new Option(m.toUpperCase(), m)));
     this.slider.addEventListener("input", () => {
       const v = roundTheta(Number(this.slider.value));
@@ -39,12 +47,13 @@ export class SettingsPanel {
     this.number.addEventListener("change", () => {
       const raw = Number(this.number.value);
       if (!Number.isFinite(raw) || this.number.value.trim() === "") {
-        this.setStatus("θ must be a number between 0 and 1; not saved", true);
+        this.setStatus(`θ must be a number between ${THETA.min} and ${THETA.max}; not saved`, true);
         return;
       }
-      if (raw < 0 || raw > 1) {
+      if (raw < THETA.min || raw > THETA.max) {
         // Refused, never clamped: 1.5 is not "autonomy off" and −0.3 is not "act always".
-        this.setStatus(`θ must be between 0 and 1, got ${this.number.value.trim()}; not saved`, true);
+        const got = this.number.value.trim();
+        this.setStatus(`θ must be between ${THETA.min} and ${THETA.max}, got ${got}; not saved`, true);
         return;
       }
       const v = roundTheta(raw);
@@ -57,8 +66,8 @@ export class SettingsPanel {
     });
     this.suspend.addEventListener("change", () => {
       const v = Number(this.suspend.value);
-      if (this.suspend.value.trim() === "" || !Number.isFinite(v) || v < 0 || v > 60) {
-        this.setStatus("override hold must be between 0 and 60 s", true);
+      if (this.suspend.value.trim() === "" || !Number.isFinite(v) || v < SUSPEND.min || v > SUSPEND.max) {
+        this.setStatus(`override hold must be between ${SUSPEND.min} and ${SUSPEND.max} s`, true);
         return;
       }
       this.send({ suspend_s: v });

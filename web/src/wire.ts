@@ -15,12 +15,11 @@ import type {
   TargetInfo,
   TelemetryMessage,
 } from "./generated/protocol";
-import { PROTOCOL_VERSION } from "./generated/protocol";
+import { LIMITS, MODEL_NAMES, PROTOCOL_VERSION } from "./generated/protocol";
 
 export type { AutonomyStateName, HelloMessage, Key, Mode, ModelName, Settings, SettingsUpdate, TargetInfo };
-export { PROTOCOL_VERSION };
-
-export const MODEL_NAMES: readonly ModelName[] = ["bmlp", "bgru"];
+// Model names and setting ranges come from server/vocabulary.py through the generator.
+export { LIMITS, MODEL_NAMES, PROTOCOL_VERSION };
 
 export interface TelemetryView {
   t: number;

@@ -3,6 +3,8 @@
 // change the pydantic models and run `python -m server.tsgen`.
 
 export const PROTOCOL_VERSION = 1;
+export const MODEL_NAMES = ["bmlp", "bgru"] as const;
+export const LIMITS = {"threshold": {"min": 0.0, "max": 1.0, "what": "θ", "unit": ""}, "suspend_s": {"min": 0.0, "max": 60.0, "what": "override hold", "unit": "s"}, "hysteresis": {"min": 0.0, "max": 0.5, "what": "hysteresis", "unit": ""}, "dwell_frames": {"min": 1, "max": 30, "what": "dwell_frames", "unit": ""}} as const;
 
 export type Mode = "shared" | "manual";
 export type ModelName = "bmlp" | "bgru";
