@@ -18,6 +18,8 @@ class Estimate:
     σ² of the aleatoric head over T. ``p_calibrated`` is the calibration network's
     probability that ``target`` is correct (max softmax for the baselines).
     ``latency_ms`` times each stage (preprocess, backbone, head, calibration, total).
+    ``trial`` numbers the reach (the ``reset()``) whose dropout masks made it, so a
+    recording can be replayed with the same masks.
     """
 
     probs: tuple[float, ...]
@@ -30,6 +32,7 @@ class Estimate:
     model: str
     frame_index: int = 0
     latency_ms: dict[str, float] = field(default_factory=dict)
+    trial: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

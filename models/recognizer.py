@@ -119,8 +119,14 @@ class BayesianRecognizer:
     def T(self) -> int:
         return self.sampler.T
 
-    def reset(self) -> None:
-        """Start a new reach: fresh recurrent states and (BGRU) masks for the next trial."""
+    def reset(self, trial: int | None = None) -> None:
+        """Start a new reach: fresh recurrent states and (BGRU) masks for the next trial,
+        or for trial number ``trial`` (replaying a recording: the estimates it holds name
+        their trial)."""
+        if trial is not None:
+            if trial < 0:
+                raise UserError(f"trial must be ≥ 0; got {trial}")
+            self._trial = int(trial)
         self.sampler.start_trial(self._trial)
         self._trial += 1
         self._started = True
@@ -187,6 +193,7 @@ class BayesianRecognizer:
             model=self.model_name,
             frame_index=int(index),
             latency_ms=lat,
+            trial=self._trial - 1,
         )
 
     # ------------------------------------------------------------ offline evaluation

@@ -65,6 +65,20 @@ def _add_console_flags(p: argparse.ArgumentParser, *, devices: bool) -> None:
         help="control-loop rate in Hz (30)",
     )
     p.add_argument(
+        "--record",
+        type=Path,
+        metavar="DIR",
+        default=argparse.SUPPRESS,
+        help="record every run to MCAP files in DIR (study sessions always are)",
+    )
+    p.add_argument(
+        "--record-camera",
+        dest="record_camera",
+        choices=("jpeg", "png"),
+        default=argparse.SUPPRESS,
+        help="camera frames in recordings: jpeg (default) or lossless png (exact replay)",
+    )
+    p.add_argument(
         "--database",
         dest="database_url",
         default=argparse.SUPPRESS,
@@ -98,6 +112,10 @@ def _overrides(args: argparse.Namespace, **fixed: Any) -> dict[str, Any]:
     keys = ("host", "port", "viser_port", "devices", "model", "checkpoints", "threshold", "mode")
     extra = ("rate_hz", "database_url", "ssl_certfile", "ssl_keyfile", "insecure_remote")
     out = {k: getattr(args, k, None) for k in (*keys, *extra)}
+    if getattr(args, "record", None) is not None:  # --record DIR
+        out["record"] = True
+        out["recordings_dir"] = args.record
+    out["record_camera"] = getattr(args, "record_camera", None)
     if getattr(args, "no_viser", False):
         out["viser"] = False
     out.update(fixed)
@@ -149,6 +167,12 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
         raise
     app = create_app(console, auth=auth, web_dist=config.web_dist)
     attach_study(app, study)
+    # Recording (docs/recording.md): every study session, free runs with --record.
+    from server.recording.setup import build_recording
+
+    recording = build_recording(console, config, study=study, auth=auth)
+    app.state.recording = recording
+    app.state.recordings_dir = config.recordings_dir
     try:
         server = ServerThread(
             app,
@@ -180,6 +204,8 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
         previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
     try:
         console.start()
+        if config.record:
+            recording.start_free_run()
         server.start()
         url = server.url
         print(f"console:  {url}/", flush=True)
@@ -202,6 +228,7 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
         print("stopping", flush=True)
     finally:
         server.stop()
+        recording.close()
         console.stop()
         study.close()
         auth.close()
@@ -316,6 +343,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "  grasp serve                                  # simulated arm, 127.0.0.1:8000\n"
             "  grasp serve --devices real --config arm.toml # camera + Maestro from a file\n"
             "  grasp serve --port 9000 --no-viser --threshold 0.6\n"
+            "  grasp serve --record recordings/             # MCAP file of every run\n"
             "  grasp serve --host 0.0.0.0 --ssl-certfile cert.pem --ssl-keyfile key.pem\n"
         ),
     )

@@ -329,6 +329,8 @@ class Console:
         # each tick / on the server thread for each control message; must not block.
         self.tick_listeners: list[Callable[[Snapshot], None]] = []
         self.control_listeners: list[Callable[[AnyControl], None]] = []
+        # The recording (server/recording/): each control message with its connection.
+        self.input_listeners: list[Callable[[AnyControl, str | None], None]] = []
         self._estop = False  # set by an estop control message, cleared by rearm
         self.viser_url: str | None = None  # what clients load: VISER_PATH when running
         self.viser_port: int | None = None  # no separate port is exposed to clients
@@ -464,6 +466,11 @@ class Console:
                 listener(msg)
             except Exception:
                 log.exception("control listener %r failed", listener)
+        for in_listener in self.input_listeners:  # recording hook
+            try:
+                in_listener(msg, source)
+            except Exception:
+                log.exception("input listener %r failed", in_listener)
         if isinstance(msg, KeyDown) and self._estop:
             err = "emergency stop is on: re-arm before moving the arm"
         elif isinstance(msg, KeyDown | KeyUp):

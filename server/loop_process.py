@@ -263,6 +263,8 @@ class LoopProcess:
         self._started_at = time.monotonic()
         self.tick_listeners: list[Callable[[Snapshot], None]] = []
         self.control_listeners: list[Callable[[AnyControl], None]] = []
+        # The recording (server/recording/): each control message with its connection.
+        self.input_listeners: list[Callable[[AnyControl, str | None], None]] = []
         self.viser_url: str | None = None
         self.viser_port: int | None = None
         self.viser_upstream: str | None = None
@@ -419,6 +421,11 @@ class LoopProcess:
                 listener(msg)
             except Exception:
                 log.exception("control listener %r failed", listener)
+        for in_listener in self.input_listeners:  # recording hook
+            try:
+                in_listener(msg, source)
+            except Exception:
+                log.exception("input listener %r failed", in_listener)
         err: str | None = None
         if isinstance(msg, SelectTarget | ScriptedRun | StopRun):
             from server.console import demo_request_error

@@ -43,6 +43,7 @@ DEFAULT_CHECKPOINTS = ROOT / "models" / "checkpoints"
 DEFAULT_WEB_DIST = ROOT / "web" / "dist"
 DEFAULT_DATABASE = ROOT / "data" / "console.db"
 DEFAULT_DATABASE_URL = f"sqlite:///{DEFAULT_DATABASE}"
+DEFAULT_RECORDINGS = ROOT / "data" / "recordings"
 
 _config_file: ContextVar[dict[str, Any] | None] = ContextVar("_config_file", default=None)
 
@@ -109,6 +110,13 @@ class ConsoleConfig(BaseSettings):
     ssl_keyfile: Path | None = Field(None, description="TLS private key (PEM) for HTTPS")
     insecure_remote: bool = Field(
         False, description="allow a non-loopback bind without TLS (passwords in clear text)"
+    )
+    recordings_dir: Path = Field(
+        DEFAULT_RECORDINGS, description="MCAP recordings: every study session, free runs"
+    )
+    record: bool = Field(False, description="record free runs too (docs/recording.md)")
+    record_camera: Literal["jpeg", "png"] = Field(
+        "jpeg", description="camera frames in recordings: JPEG, or lossless PNG (exact replay)"
     )
     seed: int = 0
     camera: CameraConfig = CameraConfig()

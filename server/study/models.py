@@ -26,6 +26,7 @@ from sqlalchemy import (
     Integer,
     String,
     UniqueConstraint,
+    text,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
@@ -89,6 +90,10 @@ class StudySession(Base):
     stop_s: Mapped[float | None] = mapped_column(Float)  # session time of Stop
     counting_errors: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
     marks: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    # file names of the session's MCAP recordings (one per start or resume), in order
+    recordings: Mapped[list[str]] = mapped_column(
+        JSON, nullable=False, default=list, server_default=text("'[]'")
+    )
 
     participant: Mapped[Participant] = relationship(back_populates="sessions")
 

@@ -58,6 +58,7 @@ class SessionSummary(BaseModel):
     stop_s: float | None  # session time when Stop was pressed
     counting_errors: int
     marks: int
+    recordings: list[str] = []  # MCAP files of the session (docs/recording.md), in order
 
 
 class Participant(BaseModel):

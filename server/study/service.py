@@ -263,6 +263,9 @@ class StudyService:
         self._lock = threading.Lock()
         self._running: _Running | None = None
         self.on_session_start = on_session_start
+        #: Called with (session id, kind, session time, data) for each event of the running
+        #: session, on the store's writer thread; must not block (the recording's hook).
+        self.event_listeners: list[Callable[[int, str, float, dict[str, Any]], None]] = []
         #: this console's token, recorded in the start/resume events of its sessions
         self.console = uuid.uuid4().hex
         # Only consoles (server processes) hold a lease and recover: a tool that opens the
@@ -457,6 +460,7 @@ class StudyService:
             stop_s=r.stop_s,
             counting_errors=r.counting_errors,
             marks=r.marks,
+            recordings=list(r.recordings or []),
         )
 
     # -- the running session -------------------------------------------------------------------
@@ -472,6 +476,21 @@ class StudyService:
     def _event(self, s: Session, r: _Running, kind: str, t: float, data: dict[str, Any]) -> None:
         s.add(SessionEvent(session_id=r.session_id, seq=r.seq, t=t, kind=kind, data=data))
         r.seq += 1
+        for listener in self.event_listeners:
+            try:
+                listener(r.session_id, kind, t, data)
+            except Exception:
+                log.exception("session event listener %r failed", listener)
+
+    def link_recording(self, sid: int, name: str) -> None:
+        """Add recording file ``name`` to session ``sid`` (queued, never blocks)."""
+
+        def job(s: Session) -> None:
+            row = s.get(StudySession, sid)
+            if row is not None:
+                row.recordings = [*row.recordings, name]
+
+        self._writer.put(job)
 
     def _require_running(self, sid: int) -> _Running:
         r = self._running

@@ -1,0 +1,65 @@
+"""Wiring a :class:`ConsoleRecording` into a running console (``grasp serve``)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from typing import Any
+
+from server.recording.recorder import ConsoleRecording
+
+log = logging.getLogger(__name__)
+
+
+def _pose_of(console: Any) -> Any:
+    if hasattr(console, "forearm_pose"):  # server.loop_process.LoopProcess
+        return console.forearm_pose
+    director = getattr(console, "director", None)  # server.console.Console
+    return director.forearm_pose if director is not None else None
+
+
+def build_recording(
+    console: Any, config: Any, *, study: Any = None, auth: Any = None
+) -> ConsoleRecording:
+    """A recording of ``console`` into ``config.recordings_dir``: every study session of
+    ``study``, free runs when ``config.record``; lease changes of ``auth``."""
+    scene = None
+    if config.devices == "sim":
+        from server.recording.scene import scene_update
+
+        scene = scene_update(config.sim.permutation, undefined=config.sim.undefined)
+
+    def metadata() -> dict[str, str]:
+        rec = getattr(console, "recognizer", None)
+        model = getattr(console, "model", None) or (
+            rec.model_name if rec is not None else config.model
+        )
+        return {
+            "model": str(model),
+            "checkpoints": str(config.checkpoints),
+            "seed": str(config.seed),
+            "rate_hz": str(config.rate_hz),
+            "devices": config.devices,
+            "camera_format": config.record_camera,
+            "class_names": json.dumps(list(getattr(console, "class_names", ()))),
+            "targets": json.dumps([t.model_dump() for t in getattr(console, "targets", [])]),
+            "settings": console.get_settings().model_dump_json(),
+        }
+
+    rec = ConsoleRecording(
+        config.recordings_dir,
+        pose_of=_pose_of(console),
+        settings_of=console.get_settings,
+        scene=scene,
+        metadata=metadata,
+        camera_format=config.record_camera,
+        jpeg_quality=config.jpeg_quality,
+        free_run=config.record,
+        link=study.link_recording if study is not None else None,
+    )
+    rec.attach(console)
+    if study is not None:
+        study.event_listeners.append(rec.on_study_event)
+    if auth is not None:
+        auth.lease.add_listener(rec.on_lease)
+    return rec
