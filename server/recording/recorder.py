@@ -51,6 +51,7 @@ class ConsoleRecording:
         link: Callable[[int, str], None] | None = None,
         max_queue: int | None = None,
         flush_s: float | None = None,
+        on_flush: Callable[[WriterStats], None] | None = None,
     ) -> None:
         self.directory = Path(directory)
         self.pose_of = pose_of
@@ -66,6 +67,8 @@ class ConsoleRecording:
             self._writer_kw["max_queue"] = max_queue
         if flush_s is not None:
             self._writer_kw["flush_s"] = flush_s
+        if on_flush is not None:
+            self._writer_kw["on_flush"] = on_flush
         self._lock = threading.Lock()
         self._writer: McapWriter | None = None
         self._session: int | None = None
