@@ -32,6 +32,7 @@ REGISTRARS: tuple[str, ...] = (
     "server.cli",
     "server.cli_study",
     "server.cli_users",
+    "server.recording.cli",
 )
 
 log = logging.getLogger("grasp")

@@ -18,8 +18,9 @@ class Estimate:
     σ² of the aleatoric head over T. ``p_calibrated`` is the calibration network's
     probability that ``target`` is correct (max softmax for the baselines).
     ``latency_ms`` times each stage (preprocess, backbone, head, calibration, total).
-    ``trial`` numbers the reach (the ``reset()``) whose dropout masks made it, so a
-    recording can be replayed with the same masks.
+    ``trial`` numbers the reach (the ``reset()``) whose dropout masks made it and
+    ``trial_step`` is the frame's position in it (0: the first frame after ``reset()``),
+    so a recording can be replayed with the same masks and recurrent state.
     """
 
     probs: tuple[float, ...]
@@ -33,6 +34,7 @@ class Estimate:
     frame_index: int = 0
     latency_ms: dict[str, float] = field(default_factory=dict)
     trial: int = 0
+    trial_step: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

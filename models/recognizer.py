@@ -181,6 +181,7 @@ class BayesianRecognizer:
         probs = m.probs
         target = int(np.argmax(probs))
         index = self._frames if frame_index is None else frame_index
+        step = self._frames
         self._frames += 1
         return Estimate(
             probs=tuple(float(p) for p in probs),
@@ -194,6 +195,7 @@ class BayesianRecognizer:
             frame_index=int(index),
             latency_ms=lat,
             trial=self._trial - 1,
+            trial_step=step,
         )
 
     # ------------------------------------------------------------ offline evaluation

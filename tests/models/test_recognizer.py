@@ -183,3 +183,25 @@ def test_mc_sampling_needs_dropout() -> None:
     with pytest.raises(ValueError, match="dropout > 0"):
         MCSampler(head, T=10)
     MCSampler(build_head(HeadSpec("mlp", in_dim=D, num_classes=3, dropout=0.0)), T=10)
+
+
+@pytest.mark.parametrize("kind", ["bmlp", "bgru"])
+def test_reset_to_a_numbered_trial_equals_counting_resets(tmp_path: Path, kind: str) -> None:
+    """Estimates name their trial and step; reset(trial=k) gives trial k's masks, as a
+    recognizer that went through k resets (what replaying a recording relies on)."""
+    run = make_run(tmp_path, kind)
+    feats, _ = trials_fixture()
+    a = load_recognizer(run, backbone=FakeBackbone(), T=20, seed=3)
+    for _ in range(3):
+        a.reset()
+    ea = [a.step_features(f) for f in feats[:5]]
+    b = load_recognizer(run, backbone=FakeBackbone(), T=20, seed=3)
+    b.reset(trial=2)
+    eb = [b.step_features(f) for f in feats[:5]]
+    assert [e.probs for e in ea] == [e.probs for e in eb]
+    assert [(e.trial, e.trial_step) for e in eb] == [(2, i) for i in range(5)]
+    c = load_recognizer(run, backbone=FakeBackbone(), T=20, seed=3)
+    c.reset(trial=1)
+    assert c.step_features(feats[0]).probs != ea[0].probs
+    with pytest.raises(UserError):
+        c.reset(trial=-1)

@@ -1,0 +1,138 @@
+"""``grasp recording info|repair`` and ``grasp replay`` (docs/recording.md)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+from core.cliargs import HelpFormatter
+from core.errors import UserError
+
+log = logging.getLogger(__name__)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from server.recording.reader import summary
+
+    s = summary(args.file)
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return 0
+    rate = s["bytes"] / s["seconds"] if s["seconds"] > 0 else float("nan")
+    print(
+        f"{s['file']}: {s['messages']} messages over {s['seconds']:.1f} s, {s['bytes']} bytes "
+        f"({rate / 1e3:.1f} kB/s){'' if s['complete'] else ', NOT closed (repair it)'}"
+    )
+    for topic, t in sorted(s["topics"].items()):
+        print(f"  {topic:<12} {t['schema']:<28} {t['messages']:>7}")
+    return 0
+
+
+def cmd_repair(args: argparse.Namespace) -> int:
+    from server.recording.reader import is_complete, repair
+
+    if is_complete(args.file) and not args.force:
+        print(f"{args.file} is complete; nothing to repair (--force rewrites it anyway)")
+        return 0
+    out, kept = repair(args.file, args.out)
+    print(f"wrote {out} with a summary: {kept} messages")
+    if args.out is None:
+        print(f"the original is kept as {args.file}.broken")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from server.recording.replay import format_report, replay, write_report
+
+    if args.run is None:
+        raise UserError("give the recognizer to replay with, e.g. --run models/checkpoints/bgru")
+    r = replay(
+        args.file,
+        args.run,
+        seed=args.seed,
+        threshold=args.threshold,
+        dwell_frames=args.dwell_frames,
+        hysteresis=args.hysteresis,
+        progress=True,
+    )
+    print(format_report(r))
+    out = args.out or Path(args.file).with_name(
+        Path(args.file).stem + f"-replay-{r['replay_model']}"
+    )
+    js, cs = write_report(r, out)
+    print(f"comparison: {js}, p̂ traces: {cs}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    fmt = HelpFormatter
+    p = sub.add_parser(
+        "recording",
+        help="inspect and repair MCAP recordings",
+        formatter_class=fmt,
+        description=(
+            "MCAP recordings of console runs (docs/recording.md).\n\n"
+            "examples:\n"
+            "  grasp recording info data/recordings/session-3-20261215T101500Z.mcap\n"
+            "  grasp recording repair run-20261215T101500Z.mcap   # after a crash\n"
+        ),
+    )
+    rsub = p.add_subparsers(dest="recording_command", metavar="WHAT")
+
+    def no_cmd(args: argparse.Namespace) -> int:
+        p.print_help()
+        return 2
+
+    p.set_defaults(func=no_cmd)
+    q = rsub.add_parser(
+        "info",
+        help="channels, message counts, duration and size of a recording",
+        formatter_class=fmt,
+        description="Channels, counts, duration, size.\n\nexample:\n  grasp recording info run.mcap\n",
+    )
+    q.add_argument("file", type=Path)
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_info)
+    q = rsub.add_parser(
+        "repair",
+        help="give a recording that was not closed (crash, kill -9) its summary",
+        formatter_class=fmt,
+        description=(
+            "Rewrite a recording that the console could not close (it was killed) so that\n"
+            "every MCAP tool opens it: every complete message is kept. In place (the\n"
+            "original is kept as FILE.broken) unless --out is given.\n\n"
+            "examples:\n"
+            "  grasp recording repair run-20261215T101500Z.mcap\n"
+            "  grasp recording repair crashed.mcap --out fixed.mcap\n"
+        ),
+    )
+    q.add_argument("file", type=Path)
+    q.add_argument("--out", type=Path, default=None, help="write here instead of in place")
+    q.add_argument("--force", action="store_true", help="rewrite a complete file too")
+    q.set_defaults(func=cmd_repair)
+
+    p = sub.add_parser(
+        "replay",
+        help="run a recognizer over a recording's frames and compare with what was recorded",
+        formatter_class=fmt,
+        description=(
+            "Replay the camera frames of a recording through a recognizer (its run folder:\n"
+            "head and calibrator) and compare with the recorded estimates: target agreement,\n"
+            "p̂ differences, and when autonomy acted / would have acted with the recorded or\n"
+            "the given θ, dwell and hysteresis. Writes FILE-replay-MODEL.json (summary) and\n"
+            ".csv (p̂ traces per frame) unless --out is given.\n\n"
+            "examples:\n"
+            "  grasp replay session-3.mcap --run models/checkpoints/bgru\n"
+            "  grasp replay run.mcap --run models/checkpoints/bmlp --threshold 0.7 --dwell 3\n"
+        ),
+    )
+    p.add_argument("file", type=Path)
+    p.add_argument("--run", type=Path, default=None, help="run folder of the recognizer")
+    p.add_argument("--seed", type=int, default=None, help="MC-dropout seed (default: recorded)")
+    p.add_argument("--threshold", type=float, default=None, help="θ (default: recorded)")
+    p.add_argument("--dwell", dest="dwell_frames", type=int, default=None, help="dwell frames")
+    p.add_argument("--hysteresis", type=float, default=None, help="hysteresis h")
+    p.add_argument("--out", type=Path, default=None, help="report path (without suffix)")
+    p.set_defaults(func=cmd_replay)

@@ -1,0 +1,87 @@
+"""Replay: the same model over a lossless recording reproduces the recorded estimates
+exactly; another model gives the comparison (agreement, autonomy, p̂ traces)."""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import pytest
+
+from grasp.cli import main
+from server.console import build_console
+from server.protocol import ScriptedRun
+from server.recording.replay import replay
+from server.recording.setup import build_recording
+from server.settings import load_config
+from server.telemetry import Snapshot
+
+REPO = Path(__file__).resolve().parents[3]
+CHECKPOINTS = REPO / "models" / "checkpoints"
+
+
+def record_run(folder: Path, *, model: str, targets: list[int], camera: str = "png") -> Path:
+    cfg = load_config(
+        None,
+        {
+            "viser": False,
+            "port": 0,
+            "model": model,
+            "seed": 7,
+            "recordings_dir": folder,
+            "record_camera": camera,
+            "checkpoints": CHECKPOINTS,
+        },
+    )
+    console = build_console(cfg)
+    rec = build_recording(console, cfg)
+    seen: list[bool] = []
+    done = threading.Event()
+
+    def watch(snap: Snapshot) -> None:  # a scripted run's reaches follow without a gap
+        if seen and seen[-1] and not snap.reach.active:
+            done.set()
+        seen.append(snap.reach.active)
+
+    console.tick_listeners.append(watch)
+    try:
+        console.start()
+        path = rec.start("run.mcap")
+        console.control(ScriptedRun(type="scripted_run", targets=targets), source="t")
+        assert done.wait(90), "the scripted run did not end"
+        stats = rec.stop()
+    finally:
+        console.stop()
+    assert stats is not None and stats.dropped == 0 and stats.tick_gaps == 0
+    return path
+
+
+@pytest.mark.slow
+def test_same_model_replay_reproduces_the_recorded_estimates_exactly(tmp_path: Path) -> None:
+    path = record_run(tmp_path, model="bgru", targets=[2, 0])
+    r = replay(path, CHECKPOINTS / "bgru")
+    assert r["seed"] == 7 and r["camera_format"] == "png"
+    assert r["compared"] > 20
+    # trial 0 before the first reach, then one trial of dropout masks per reach
+    assert {row["trial"] for row in r["rows"]} == {0, 1, 2}
+    # The two reaches were recorded from their first frame: bit for bit (probs, p̂,
+    # target). Trial 0 began before the recording did; its first frames are not in it.
+    whole = [row for row in r["rows"] if row["from_trial_start"]]
+    assert {row["trial"] for row in whole} == {1, 2}
+    assert r["reproducible"] == len(whole) > 20
+    assert r["reproducible_identical"] == r["reproducible"]
+    assert all(row["same"] for row in whole)
+    assert r["agreement"] > 0.9
+
+    # Another model over the same frames: the comparison, printed and written.
+    out = tmp_path / "cmp"
+    code = main(["replay", str(path), "--run", str(CHECKPOINTS / "bmlp"), "--out", str(out)])
+    assert code == 0
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["recorded_model"] == "bgru" and report["replay_model"] == "bmlp"
+    assert report["compared"] == r["compared"] and 0.0 <= report["agreement"] <= 1.0
+    assert report["identical"] < report["compared"]  # a different model differs
+    assert "replay_acted" in report and "console_acted" in report
+    lines = out.with_suffix(".csv").read_text().splitlines()
+    assert len(lines) == r["frames"] + 1 and lines[0].startswith("t,frame_id,trial")
