@@ -90,7 +90,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "info",
         help="channels, message counts, duration and size of a recording",
         formatter_class=fmt,
-        description="Channels, counts, duration, size.\n\nexample:\n  grasp recording info run.mcap\n",
+        description=(
+            "Channels, message counts, duration and size.\n\n"
+            "example:\n  grasp recording info run.mcap\n"
+        ),
     )
     q.add_argument("file", type=Path)
     q.add_argument("--json", action="store_true", help="print JSON")
