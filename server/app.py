@@ -120,7 +120,16 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
     Every API route and WebSocket needs a logged-in user of ``auth`` (docs/security.md);
     the static pages and the login endpoint do not."""
     from server.routes import auth as auth_routes
-    from server.routes import camera, control, health, settings, study, telemetry, viser_proxy
+    from server.routes import (
+        camera,
+        control,
+        health,
+        recordings,
+        settings,
+        study,
+        telemetry,
+        viser_proxy,
+    )
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -153,7 +162,17 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
     auth.lease.add_listener(release_keys_on_lease_change)
     app.add_exception_handler(RequestValidationError, _validation_error)
     install_one_time_login(app, auth)
-    routers = (health, settings, telemetry, control, camera, auth_routes, study, viser_proxy)
+    routers = (
+        health,
+        settings,
+        telemetry,
+        control,
+        camera,
+        auth_routes,
+        study,
+        recordings,
+        viser_proxy,
+    )
     for r in routers:
         app.include_router(r.router)
     _install_api_docs(app)

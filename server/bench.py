@@ -110,8 +110,13 @@ def run_console_bench(
     rate_hz: float = 30.0,
     checkpoints: Path | None = None,
     model: ModelName = "bmlp",
+    record: bool = False,
+    reach: bool = False,
 ) -> dict[str, Any]:
-    """Run the benchmark; returns the report as a dict (see the module docstring)."""
+    """Run the benchmark; returns the report as a dict (see the module docstring).
+    ``record``: with the console recording to an MCAP file (docs/recording.md) in a
+    temporary folder; the report then has the file's size and bytes per second.
+    ``reach``: the simulated user keeps reaching (a scripted run) while measuring."""
     from server.app import ServerThread, create_app
     from server.auth import Auth
     from server.db import sqlite_url
@@ -125,9 +130,26 @@ def run_console_bench(
     auth.users.add("bench-observer", password, "observer")
     token, _ = auth.login("bench-observer", password)
     server = ServerThread(create_app(console, auth=auth), host="127.0.0.1", port=0)
+    recording: Any = None
+    if record:
+        from server.recording.setup import build_recording
+
+        rec_config = console.config.model_copy(update={"recordings_dir": Path(tmp.name) / "rec"})
+        recording = build_recording(console, rec_config, auth=auth)
     runs: list[dict[str, Any]] = []
+    rec_report: dict[str, Any] | None = None
     try:
         console.start()
+        if recording is not None:
+            recording.start_free_run()
+        if reach:
+            from server.protocol import MAX_RUN_LENGTH, ScriptedRun
+
+            ack = console.control(
+                ScriptedRun(type="scripted_run", count=MAX_RUN_LENGTH, seed=0), source=""
+            )
+            if not ack.ok:
+                raise RuntimeError(f"scripted run refused: {ack.error}")
         server.start()
         url = server.url.replace("http://", "ws://") + f"/ws/telemetry?access_token={token}"
         for n in tqdm(observers, desc="bench console", unit="run"):
@@ -151,8 +173,22 @@ def run_console_bench(
                     "loop_cycles": cycles,
                 }
             )
+        if recording is not None:
+            st = recording.stop()
+            if st is not None:
+                rec_report = {
+                    "bytes": st.bytes,
+                    "seconds": st.seconds,
+                    "bytes_per_s": st.bytes / st.seconds if st.seconds > 0 else None,
+                    "messages": st.total(),
+                    "dropped": st.dropped,
+                    "tick_gaps": st.tick_gaps,
+                    "camera_format": console.config.record_camera,
+                }
     finally:
         server.stop()
+        if recording is not None:
+            recording.close()
         console.stop()
         auth.close()
         tmp.cleanup()
@@ -162,6 +198,8 @@ def run_console_bench(
         "recognizer": None if console.recognizer is None else console.recognizer.model_name,
         "devices": "sim",
         "runs": runs,
+        "reaching": reach,
+        "recording": rec_report,
     }
 
 
@@ -169,7 +207,9 @@ def format_report(report: dict[str, Any]) -> str:
     rec = report["recognizer"] or "none (no shipped model installed: loop without inference)"
     lines = [
         f"console benchmark: sim devices, recognizer {rec}, loop target "
-        f"{report['target_rate_hz']:g} Hz, {report['seconds_per_run']:g} s per run",
+        f"{report['target_rate_hz']:g} Hz, {report['seconds_per_run']:g} s per run"
+        + (", arm reaching" if report.get("reaching") else "")
+        + (", recording" if report.get("recording") else ""),
         f"{'observers':>9} {'p50 ms':>8} {'p95 ms':>8} {'max ms':>8} {'client Hz':>10} "
         f"{'loop Hz':>8} {'overruns':>8}",
     ]
@@ -180,4 +220,11 @@ def format_report(report: dict[str, Any]) -> str:
             f"{r['loop_rate_hz']:>8.1f} {r['loop_overruns']:>8d}"
         )
     lines.append("latency: frame capture → telemetry received by a WebSocket client")
+    r = report.get("recording")
+    if r is not None:
+        lines.append(
+            f"recording: {r['bytes']} bytes in {r['seconds']:.1f} s = "
+            f"{r['bytes_per_s'] / 1e3:.1f} kB/s ({r['camera_format']} frames), "
+            f"{r['messages']} messages, {r['dropped']} dropped, {r['tick_gaps']} ticks missed"
+        )
     return "\n".join(lines)

@@ -266,6 +266,8 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
         rate_hz=args.rate_hz,
         checkpoints=args.checkpoints,
         model=args.model,
+        record=args.record,
+        reach=args.reach,
     )
     if args.json:
         print(json.dumps(report, indent=2))
@@ -383,6 +385,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "examples:\n"
             "  grasp bench console\n"
             "  grasp bench console --seconds 20 --observers 1 10 --json\n"
+            "  grasp bench console --reach --record   # with vs without recording\n"
         ),
     )
     p.add_argument("--seconds", type=float, default=10.0, help="measuring time per run")
@@ -390,6 +393,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
     p.add_argument("--model", choices=("bmlp", "bgru"), default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument(
+        "--record", action="store_true", help="record to MCAP meanwhile (size in the report)"
+    )
+    p.add_argument(
+        "--reach", action="store_true", help="the simulated arm keeps reaching (scripted run)"
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_console)
 

@@ -109,7 +109,7 @@ class _Decoders:
         if channel.message_encoding == "protobuf":
             cls = self._cls.get(channel.schema_id)
             if cls is None:
-                cls = self._cls[channel.schema_id] = _protobuf_class(
+                cls = self._cls[channel.schema_id] = protobuf_class(
                     self._schemas[channel.schema_id]
                 )
             msg = cls()
@@ -118,7 +118,7 @@ class _Decoders:
         return data
 
 
-def _protobuf_class(schema: Schema) -> Any:
+def protobuf_class(schema: Schema) -> Any:
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
     fds = descriptor_pb2.FileDescriptorSet.FromString(schema.data)

@@ -30,6 +30,9 @@ log = logging.getLogger(__name__)
 
 #: Operator messages that are not recorded (one per connection every 100 ms).
 NOT_RECORDED = frozenset({"heartbeat"})
+#: Session events the study recorder (server/study/recorder.py) makes from the console's
+#: own stream: the recording has those on its own channels at full rate.
+STUDY_TRACE_KINDS = frozenset({"estimate", "wrist", "manual", "autonomous", "settings"})
 
 
 def _stamp() -> str:
@@ -188,6 +191,8 @@ class ConsoleRecording:
     def on_study_event(self, session_id: int, kind: str, t: float, data: dict[str, Any]) -> None:
         """A study event (the study service's writer thread): starts and stops the
         session's file and writes the event into it."""
+        if kind in STUDY_TRACE_KINDS:
+            return
         payload = {"session_id": int(session_id), "kind": kind, "t": float(t), "data": _plain(data)}
         if kind in ("start", "resume"):
             name = f"session-{int(session_id)}-{_stamp()}.mcap"

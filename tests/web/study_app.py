@@ -98,8 +98,11 @@ def _console() -> Console:
 
 
 @contextlib.contextmanager
-def study_served(web_dist: Path, db_path: Path) -> Iterator[StudyServed]:
-    """Console + auth + study on one SQLite file, served by uvicorn on 127.0.0.1."""
+def study_served(
+    web_dist: Path, db_path: Path, *, recordings_dir: Path | None = None
+) -> Iterator[StudyServed]:
+    """Console + auth + study on one SQLite file, served by uvicorn on 127.0.0.1; with
+    ``recordings_dir`` every session is recorded there (docs/recording.md)."""
     db = open_database(sqlite_url(db_path))
     auth = Auth(db)
     for name, (password, role) in USERS.items():
@@ -110,6 +113,13 @@ def study_served(web_dist: Path, db_path: Path) -> Iterator[StudyServed]:
     console = _console()
     app = create_app(console, auth=auth, web_dist=web_dist)
     attach_study(app, study)
+    recording = None
+    if recordings_dir is not None:
+        from server.recording.setup import build_recording
+
+        cfg = console.config.model_copy(update={"recordings_dir": recordings_dir})
+        recording = build_recording(console, cfg, study=study, auth=auth)
+        app.state.recordings_dir = recordings_dir
     server = ServerThread(app, host="127.0.0.1", port=0)
     console.start()
     server.start()
@@ -120,6 +130,8 @@ def study_served(web_dist: Path, db_path: Path) -> Iterator[StudyServed]:
         for c in s.clients:
             c.close()
         server.stop()
+        if recording is not None:
+            recording.close()
         console.stop()
         study.close()
         db.close()

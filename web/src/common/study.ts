@@ -61,6 +61,8 @@ export interface StudySession {
   stop_s: number | null;
   counting_errors: number;
   marks: number;
+  /** The session's MCAP recordings (docs/recording.md): one per start or resume. */
+  recordings: string[];
 }
 
 /** ``GET /api/sessions/{id}`` and the session actions (``SessionDetail``). */
@@ -183,6 +185,9 @@ export const api = {
   startSession: (participantId: number): Promise<SessionDetail> =>
     post<SessionDetail>("/api/sessions", { participant_id: participantId }),
   session: (id: number): Promise<SessionDetail> => get<SessionDetail>(`/api/sessions/${id}`),
+  /** One recording of a session on one time axis (``server/recording/review.py``). */
+  timeline: (id: number, n: number): Promise<RecordingTimeline> =>
+    get<RecordingTimeline>(`/api/sessions/${id}/recordings/${n}/timeline`),
   /** The running session without its events, or null. */
   current: (): Promise<SessionDetail | null> => get<SessionDetail | null>("/api/sessions/current"),
   mark: (id: number): Promise<SessionDetail> => post<SessionDetail>(`/api/sessions/${id}/mark`),
@@ -198,3 +203,24 @@ export const api = {
 };
 
 export const RESULTS_CSV = "/api/results.csv";
+
+/** ``GET /api/sessions/{id}/recordings/{n}/timeline``: seconds since the first message. */
+export interface RecordingTimeline {
+  file: string;
+  start_ns: number;
+  duration_s: number;
+  complete: boolean;
+  frames: number[];
+  estimate: {
+    t: number[];
+    p: (number | null)[];
+    entropy: (number | null)[];
+    mutual_info: (number | null)[];
+    data_uncertainty: (number | null)[];
+    target: string[];
+  };
+  wrist: { t: number[]; commanded: (number | null)[]; actual: (number | null)[] };
+  autonomy: { t: number; state: string; reason: string | null }[];
+  keys: { t: number; type: string; key: string | null; source: string | null }[];
+  marks: { t: number; kind: string; session_t: number; data: Record<string, unknown> }[];
+}

@@ -11,6 +11,7 @@ import { button, el, typing } from "../common/el";
 import { ACTIONS_PER_SESSION, SESSIONS_PER_MODE, api, clock, instructionText, progress } from "../common/study";
 import type { Mode, ParticipantDetail, Results, SessionDetail, StudySession } from "../common/study";
 import { DetailTrace, traceData } from "./detail";
+import { RecordingReview } from "./review";
 import { renderBars } from "./plot";
 import type { BarGroup } from "./plot";
 
@@ -67,6 +68,7 @@ class Dashboard {
   private errorsKey = "";
   private readonly status = byTestId("dash-status");
   private readonly trace = new DetailTrace(byTestId("detail-trace"));
+  private readonly review = new RecordingReview();
 
   async init(): Promise<void> {
     this.me = await getMe();
@@ -536,6 +538,7 @@ class Dashboard {
     // The live marks (an undone mark is not drawn as one).
     byTestId("detail-marks").replaceChildren(...splitItems(markTimes(s), "detail-mark"));
     byTestId("detail-errors").replaceChildren(...this.errorItems(s, "detail-error"));
+    void this.review.show(s);
     const url = new URL(window.location.href);
     url.searchParams.set("session", String(id));
     window.history.replaceState(null, "", url);

@@ -1,0 +1,87 @@
+"""Recordings of study sessions (docs/recording.md): download, the dashboard's timeline
+and camera frames. Same access as the study API: any logged-in user reads.
+
+Files live in ``app.state.recordings_dir``; a session names its files (in the order they
+were recorded: a resumed session has one per start), addressed here by position ``n``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, HTTPException, Query
+from fastapi import Path as PathParam
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, Response
+from starlette.requests import HTTPConnection
+
+from core.errors import UserError
+from server.routes.deps import DbId
+from server.routes.study import get_study, study_access
+from server.study.service import NotFound, StudyService
+
+#: Position of a file in the session's list of recordings.
+RecordingNo = Annotated[int, PathParam(ge=0, le=10_000, description="recording number")]
+StudyDep = Annotated[StudyService, Depends(get_study)]
+
+router = APIRouter(prefix="/api", tags=["recordings"], dependencies=[Depends(study_access)])
+
+
+def _file(conn: HTTPConnection, study: StudyService, sid: int, n: int) -> Path:
+    folder = getattr(conn.app.state, "recordings_dir", None)
+    if folder is None:
+        raise HTTPException(404, "this server keeps no recordings")
+    try:
+        names = study.session(sid, events=False).recordings
+    except NotFound as e:
+        raise HTTPException(404, str(e)) from None
+    if not 0 <= n < len(names):
+        raise HTTPException(404, f"session {sid} has {len(names)} recording(s); no number {n}")
+    base = Path(folder).resolve()
+    path = (base / names[n]).resolve()
+    if base not in path.parents or not path.is_file():
+        raise HTTPException(404, f"the recording {names[n]} of session {sid} is not on this server")
+    return path
+
+
+@router.get("/sessions/{sid}/recordings/{n}")
+def download(conn: HTTPConnection, sid: DbId, n: RecordingNo, study: StudyDep) -> FileResponse:
+    path = _file(conn, study, sid, n)
+    return FileResponse(path, media_type="application/octet-stream", filename=path.name)
+
+
+@router.get("/sessions/{sid}/recordings/{n}/timeline")
+async def timeline(
+    conn: HTTPConnection, sid: DbId, n: RecordingNo, study: StudyDep
+) -> dict[str, Any]:
+    from server.recording.review import timeline as build
+
+    path = await run_in_threadpool(_file, conn, study, sid, n)
+    try:
+        out: dict[str, Any] = await run_in_threadpool(build, path)
+    except UserError as e:
+        raise HTTPException(422, str(e)) from None
+    return {**out, "file": path.name}
+
+
+@router.get("/sessions/{sid}/recordings/{n}/frame")
+async def frame(
+    conn: HTTPConnection,
+    sid: DbId,
+    n: RecordingNo,
+    study: StudyDep,
+    t: Annotated[
+        float, Query(ge=0.0, le=1e6, description="seconds since the recording began")
+    ] = 0.0,
+) -> Response:
+    from server.recording.review import frame_at
+
+    path = await run_in_threadpool(_file, conn, study, sid, n)
+    try:
+        data, fmt = await run_in_threadpool(frame_at, path, t)
+    except UserError as e:
+        raise HTTPException(422, str(e)) from None
+    return Response(
+        data, media_type=f"image/{fmt}", headers={"Cache-Control": "private, max-age=3600"}
+    )

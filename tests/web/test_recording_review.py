@@ -1,0 +1,128 @@
+"""The session detail page scrubs through the session's recording (camera frame, p̂,
+wrist, autonomy, keys and marks on one time axis) and downloads the MCAP file, in a
+real headless Chromium against the real app with a recorded study session."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.reader import make_reader
+
+from server.protocol import KeyDown, KeyUp
+from server.study.schemas import ParticipantCreate
+from server.telemetry import Snapshot
+from tests.web.study_app import TIMEOUT_MS, StudyServed, sign_in, study_served
+
+pytestmark = pytest.mark.e2e
+
+
+@pytest.fixture()
+def served(web_dist: Path, tmp_path: Path) -> Iterator[StudyServed]:
+    with study_served(web_dist, tmp_path / "console.db", recordings_dir=tmp_path / "rec") as s:
+        yield s
+
+
+def record_session(served: StudyServed, ticks: int = 60) -> int:
+    """A study session of ``ticks`` control-loop ticks with a key press and a mark."""
+    seen = [0]
+    enough = threading.Event()
+    halfway = threading.Event()
+
+    def count(snap: Snapshot) -> None:
+        seen[0] += 1
+        if seen[0] >= ticks // 2:
+            halfway.set()
+        if seen[0] >= ticks:
+            enough.set()
+
+    p = served.study.create_participant(ParticipantCreate(code="P01"))
+    sid = served.study.start_next(p.id).id
+    served.console.tick_listeners.append(count)
+    try:
+        assert halfway.wait(10)
+        served.console.control(KeyDown(type="keydown", key="left"), source="pw")
+        served.console.control(KeyUp(type="keyup", key="left"), source="pw")
+        served.study.mark(sid)
+        assert enough.wait(10)
+    finally:
+        served.console.tick_listeners.remove(count)
+    served.study.stop(sid)
+    served.study.flush()
+    return sid
+
+
+def test_scrub_a_sessions_recording_and_download_it(
+    page: Any, served: StudyServed, tmp_path: Path
+) -> None:
+    from playwright.sync_api import expect
+
+    sid = record_session(served)
+    files = served.api().get(f"/api/sessions/{sid}").json()["recordings"]
+    assert len(files) == 1
+    sign_in(page, served.url, "clara", f"/dashboard.html?session={sid}")
+    review = page.get_by_test_id("rec-review")
+    expect(review).to_have_attribute("data-ready", "true", timeout=TIMEOUT_MS)
+    frames = int(review.get_attribute("data-frames"))
+    assert frames > 20
+    assert review.get_attribute("data-keys") == "2"  # keydown + keyup
+    assert review.get_attribute("data-marks") == "1"
+    assert review.get_attribute("data-complete") == "true"  # closed when the session stopped
+
+    def frame_loaded() -> bool:
+        return bool(
+            page.get_by_test_id("rec-frame").evaluate("i => i.complete && i.naturalWidth > 0")
+        )
+
+    expect(review).to_have_attribute("data-t", "0.000")
+    page.wait_for_function(
+        "() => { const i = document.querySelector('[data-testid=rec-frame]');"
+        " return i.complete && i.naturalWidth > 0; }",
+        timeout=TIMEOUT_MS,
+    )
+    first_src = page.get_by_test_id("rec-frame").get_attribute("src")
+
+    # Scrub with the keyboard to the end: frame, p̂, wrist and autonomy follow.
+    scrub = page.get_by_test_id("rec-scrub")
+    scrub.focus()
+    page.keyboard.press("End")
+    end = float(scrub.get_attribute("max"))
+    assert end > 1.0
+    expect(review).not_to_have_attribute("data-t", "0.000", timeout=TIMEOUT_MS)
+    assert abs(float(review.get_attribute("data-t")) - end) < 0.002  # the slider's step
+    last_src = page.get_by_test_id("rec-frame").get_attribute("src")
+    assert last_src != first_src
+    page.wait_for_function(
+        "() => { const i = document.querySelector('[data-testid=rec-frame]');"
+        " return i.complete && i.naturalWidth > 0; }",
+        timeout=TIMEOUT_MS,
+    )
+    assert frame_loaded()
+    expect(page.get_by_test_id("rec-p")).to_have_text("p̂ 0.80")  # the stand-in's p̂
+    expect(page.get_by_test_id("rec-key")).to_have_text("last key keyup left")
+    expect(page.get_by_test_id("rec-autonomy")).not_to_have_text("autonomy –")
+    assert review.get_attribute("data-autonomy") in ("active", "holding", "suspended", "blocked")
+
+    # Back to the start: before the key press.
+    page.keyboard.press("Home")
+    expect(review).to_have_attribute("data-t", "0.000", timeout=TIMEOUT_MS)
+    expect(page.get_by_test_id("rec-key")).to_have_text("last key –")
+
+    # A click on the chart moves the time there.
+    box = page.get_by_test_id("rec-chart").locator(".u-over").bounding_box()
+    page.mouse.click(box["x"] + box["width"] * 0.75, box["y"] + box["height"] / 2)
+    t = float(review.get_attribute("data-t"))
+    assert 0.5 * end < t < end
+
+    # Download: the file the server recorded, which the mcap reader opens.
+    with page.expect_download(timeout=TIMEOUT_MS) as got:
+        page.get_by_test_id("rec-download").click()
+    saved = tmp_path / "download.mcap"
+    got.value.save_as(saved)
+    assert got.value.suggested_filename == files[0]
+    with open(saved, "rb") as f:
+        n_camera = sum(1 for _ in make_reader(f).iter_messages(topics=["/camera"]))
+    assert n_camera == frames
