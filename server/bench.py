@@ -99,6 +99,17 @@ def bench_backend(
     return build_loop_process(config, require_model=False)
 
 
+def _loop_counts(console: Any) -> tuple[int, int]:
+    """(cycles, overruns) so far: from the loop itself, or from the loop process's last
+    health report (every few ticks)."""
+    loop = getattr(console, "loop", None)
+    if loop is not None:
+        st = loop.stats()
+        return int(st["cycles"]), int(st["overruns"])
+    h = console.health()
+    return int(h.ticks), int(h.overruns)
+
+
 def _pct(xs: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(xs), q)) * 1e3 if xs else float("nan")
 
@@ -112,17 +123,21 @@ def run_console_bench(
     model: ModelName = "bmlp",
     record: bool = False,
     reach: bool = False,
+    in_process: bool = True,
 ) -> dict[str, Any]:
     """Run the benchmark; returns the report as a dict (see the module docstring).
     ``record``: with the console recording to an MCAP file (docs/recording.md) in a
     temporary folder; the report then has the file's size and bytes per second.
-    ``reach``: the simulated user keeps reaching (a scripted run) while measuring."""
+    ``reach``: the simulated user keeps reaching (a scripted run) while measuring.
+    ``in_process`` False: the loop in its own process, as ``grasp serve`` runs it."""
     from server.app import ServerThread, create_app
     from server.auth import Auth
     from server.db import sqlite_url
 
     observers = observers or [1, 10]
-    console = bench_backend(rate_hz=rate_hz, model=model, checkpoints=checkpoints)
+    console = bench_backend(
+        rate_hz=rate_hz, model=model, checkpoints=checkpoints, in_process=in_process
+    )
     # Observers log in like remote ones do: a throwaway database with one observer.
     tmp = tempfile.TemporaryDirectory(prefix="grasp-bench-")
     auth = Auth.open(sqlite_url(Path(tmp.name) / "bench.db"))
@@ -153,12 +168,12 @@ def run_console_bench(
         server.start()
         url = server.url.replace("http://", "ws://") + f"/ws/telemetry?access_token={token}"
         for n in tqdm(observers, desc="bench console", unit="run"):
-            s0 = console.loop.stats()
+            c0, o0 = _loop_counts(console)
             t0 = time.monotonic()
             lat, counts = asyncio.run(_observe(url, seconds, n))
             wall = time.monotonic() - t0
-            s1 = console.loop.stats()
-            cycles = s1["cycles"] - s0["cycles"]
+            c1, o1 = _loop_counts(console)
+            cycles = c1 - c0
             runs.append(
                 {
                     "observers": n,
@@ -169,7 +184,7 @@ def run_console_bench(
                     "client_rate_hz_min": min(counts) / seconds,
                     "client_rate_hz_mean": sum(counts) / n / seconds,
                     "loop_rate_hz": cycles / wall,
-                    "loop_overruns": s1["overruns"] - s0["overruns"],
+                    "loop_overruns": o1 - o0,
                     "loop_cycles": cycles,
                 }
             )
@@ -195,7 +210,8 @@ def run_console_bench(
     return {
         "target_rate_hz": rate_hz,
         "seconds_per_run": seconds,
-        "recognizer": None if console.recognizer is None else console.recognizer.model_name,
+        "recognizer": _model_of(console),
+        "loop": "in process" if in_process else "own process",
         "devices": "sim",
         "runs": runs,
         "reaching": reach,
@@ -203,11 +219,19 @@ def run_console_bench(
     }
 
 
+def _model_of(console: Any) -> str | None:
+    rec = getattr(console, "recognizer", None)
+    if rec is not None:
+        return str(rec.model_name)
+    return getattr(console, "model", None)
+
+
 def format_report(report: dict[str, Any]) -> str:
     rec = report["recognizer"] or "none (no shipped model installed: loop without inference)"
     lines = [
         f"console benchmark: sim devices, recognizer {rec}, loop target "
         f"{report['target_rate_hz']:g} Hz, {report['seconds_per_run']:g} s per run"
+        + (f", loop {report['loop']}" if "loop" in report else "")
         + (", arm reaching" if report.get("reaching") else "")
         + (", recording" if report.get("recording") else ""),
         f"{'observers':>9} {'p50 ms':>8} {'p95 ms':>8} {'max ms':>8} {'client Hz':>10} "

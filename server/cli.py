@@ -268,6 +268,7 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
         model=args.model,
         record=args.record,
         reach=args.reach,
+        in_process=not args.loop_process,
     )
     if args.json:
         print(json.dumps(report, indent=2))
@@ -398,6 +399,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument(
         "--reach", action="store_true", help="the simulated arm keeps reaching (scripted run)"
+    )
+    p.add_argument(
+        "--loop-process",
+        dest="loop_process",
+        action="store_true",
+        help="the loop in its own process, as grasp serve runs it (default: in this one)",
     )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_console)

@@ -15,6 +15,7 @@ reads it anyway and ``grasp recording repair`` rewrites it with one.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -47,6 +48,8 @@ FLUSH_S = 0.5
 #: Items waiting for the writer before new ones are dropped (~8 s of 30 Hz ticks).
 MAX_QUEUE = 256
 CHUNK_BYTES = 1 << 20
+#: Niceness of the writer thread (Linux): behind the control loop when CPUs are busy.
+WRITER_NICE = 10
 
 # The camera's optical frame (z forward, x right, y down) in the forearm frame (x forward,
 # z up): columns are the optical axes in forearm coordinates.
@@ -175,6 +178,7 @@ class McapWriter:
 
     # -- writer thread ------------------------------------------------------------------------
     def _run(self) -> None:
+        _lower_thread_priority(WRITER_NICE)
         try:
             self._open()
         except Exception as e:
@@ -359,6 +363,16 @@ class McapWriter:
                 log_time=ns,
             )
             self._count("/tf")
+
+
+def _lower_thread_priority(nice: int) -> None:
+    """Make the calling thread ``nice`` steps nicer (Linux threads have their own
+    niceness; raising it needs no privilege). Elsewhere nothing changes."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + nice)
+    except (AttributeError, OSError) as e:
+        log.debug("recording writer keeps its priority: %s", e)
 
 
 def _transform(

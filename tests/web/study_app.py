@@ -9,6 +9,7 @@ tests need). Nothing here waits by sleeping.
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -22,9 +23,12 @@ from server.app import ServerThread, create_app
 from server.auth import Auth
 from server.console import Console
 from server.db import open_database, sqlite_url
+from server.protocol import KeyDown, KeyUp
 from server.routes.study import attach_study
 from server.settings import ConsoleConfig
+from server.study.schemas import ParticipantCreate
 from server.study.service import StudyService
+from server.telemetry import Snapshot
 from tests.web.stand_ins import (
     TARGETS,
     DemoArm,
@@ -159,3 +163,32 @@ def sign_in(page: Any, base_url: str, username: str, next_path: str = "/") -> No
     page.get_by_test_id("login-password").fill(USERS[username][0])
     page.get_by_test_id("login-submit").click()
     expect(page.get_by_test_id("nav-user")).to_have_text(username, timeout=TIMEOUT_MS)
+
+
+def record_session(served: StudyServed, ticks: int = 60) -> int:
+    """A study session of ``ticks`` control-loop ticks with a key press and a mark."""
+    seen = [0]
+    enough = threading.Event()
+    halfway = threading.Event()
+
+    def count(snap: Snapshot) -> None:
+        seen[0] += 1
+        if seen[0] >= ticks // 2:
+            halfway.set()
+        if seen[0] >= ticks:
+            enough.set()
+
+    p = served.study.create_participant(ParticipantCreate(code="P01"))
+    sid = served.study.start_next(p.id).id
+    served.console.tick_listeners.append(count)
+    try:
+        assert halfway.wait(10)
+        served.console.control(KeyDown(type="keydown", key="left"), source="pw")
+        served.console.control(KeyUp(type="keyup", key="left"), source="pw")
+        served.study.mark(sid)
+        assert enough.wait(10)
+    finally:
+        served.console.tick_listeners.remove(count)
+    served.study.stop(sid)
+    served.study.flush()
+    return sid

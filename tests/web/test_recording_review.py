@@ -4,7 +4,6 @@ real headless Chromium against the real app with a recorded study session."""
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -12,10 +11,7 @@ from typing import Any
 import pytest
 from mcap.reader import make_reader
 
-from server.protocol import KeyDown, KeyUp
-from server.study.schemas import ParticipantCreate
-from server.telemetry import Snapshot
-from tests.web.study_app import TIMEOUT_MS, StudyServed, sign_in, study_served
+from tests.web.study_app import TIMEOUT_MS, StudyServed, record_session, sign_in, study_served
 
 pytestmark = pytest.mark.e2e
 
@@ -24,35 +20,6 @@ pytestmark = pytest.mark.e2e
 def served(web_dist: Path, tmp_path: Path) -> Iterator[StudyServed]:
     with study_served(web_dist, tmp_path / "console.db", recordings_dir=tmp_path / "rec") as s:
         yield s
-
-
-def record_session(served: StudyServed, ticks: int = 60) -> int:
-    """A study session of ``ticks`` control-loop ticks with a key press and a mark."""
-    seen = [0]
-    enough = threading.Event()
-    halfway = threading.Event()
-
-    def count(snap: Snapshot) -> None:
-        seen[0] += 1
-        if seen[0] >= ticks // 2:
-            halfway.set()
-        if seen[0] >= ticks:
-            enough.set()
-
-    p = served.study.create_participant(ParticipantCreate(code="P01"))
-    sid = served.study.start_next(p.id).id
-    served.console.tick_listeners.append(count)
-    try:
-        assert halfway.wait(10)
-        served.console.control(KeyDown(type="keydown", key="left"), source="pw")
-        served.console.control(KeyUp(type="keyup", key="left"), source="pw")
-        served.study.mark(sid)
-        assert enough.wait(10)
-    finally:
-        served.console.tick_listeners.remove(count)
-    served.study.stop(sid)
-    served.study.flush()
-    return sid
 
 
 def test_scrub_a_sessions_recording_and_download_it(

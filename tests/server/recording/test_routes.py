@@ -1,0 +1,66 @@
+"""The recording routes over a real server: download, timeline, frames, and clear
+errors for what is not there (or not theirs to read)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from server.study.schemas import ParticipantCreate
+from tests.web.study_app import StudyServed, record_session, study_served
+
+
+@pytest.fixture()
+def served(tmp_path: Path) -> Iterator[StudyServed]:
+    with study_served(tmp_path, tmp_path / "console.db", recordings_dir=tmp_path / "rec") as s:
+        yield s
+
+
+def test_download_timeline_and_frames(served: StudyServed, tmp_path: Path) -> None:
+    sid = record_session(served)
+    api = served.api("otto")  # observers read
+    name = api.get(f"/api/sessions/{sid}").json()["recordings"][0]
+    r = api.get(f"/api/sessions/{sid}/recordings/0")
+    assert r.status_code == 200
+    assert r.content == (tmp_path / "rec" / name).read_bytes()
+    assert name in r.headers["content-disposition"]
+
+    tl = api.get(f"/api/sessions/{sid}/recordings/0/timeline").json()
+    assert tl["file"] == name and tl["complete"] is True
+    assert len(tl["frames"]) > 20 and len(tl["estimate"]["t"]) == len(tl["frames"])
+    assert [k["type"] for k in tl["keys"]] == ["keydown", "keyup"]
+    assert [m["kind"] for m in tl["marks"]] == ["mark"]
+    assert tl["marks"][0]["t"] > tl["keys"][0]["t"] >= 0
+    assert len(tl["wrist"]["t"]) >= len(tl["frames"])
+
+    first = api.get(f"/api/sessions/{sid}/recordings/0/frame", params={"t": 0})
+    last = api.get(f"/api/sessions/{sid}/recordings/0/frame", params={"t": tl["duration_s"]})
+    assert first.headers["content-type"] == "image/jpeg" and first.content[:2] == b"\xff\xd8"
+    assert last.content[:2] == b"\xff\xd8" and last.content != first.content
+
+
+def test_what_is_not_there_is_a_clear_404(served: StudyServed) -> None:
+    sid = record_session(served)
+    api = served.api()
+    r = api.get(f"/api/sessions/{sid}/recordings/3")
+    assert r.status_code == 404 and "has 1 recording" in r.json()["detail"]
+    assert api.get("/api/sessions/999/recordings/0").status_code == 404
+    p = served.study.create_participant(ParticipantCreate(code="P02"))
+    other = served.study.participant(p.id).schedule[0].id
+    r = api.get(f"/api/sessions/{other}/recordings/0")
+    assert r.status_code == 404 and "0 recording(s)" in r.json()["detail"]
+    assert api.get(f"/api/sessions/{sid}/recordings/0/frame", params={"t": -1}).status_code == 422
+    # A name that points outside the recordings folder is not served.
+    served.study.link_recording(sid, "../console.db")
+    served.study.flush()
+    r = api.get(f"/api/sessions/{sid}/recordings/1")
+    assert r.status_code == 404 and "not on this server" in r.json()["detail"]
+
+
+def test_recordings_need_a_login(served: StudyServed) -> None:
+    sid = record_session(served)
+    r = httpx.get(f"{served.url}/api/sessions/{sid}/recordings/0")
+    assert r.status_code == 401
