@@ -136,6 +136,28 @@ class ConsoleRecording:
             log.exception("recording metadata unavailable")
             return {}
 
+    def set_free_run(self, on: bool) -> None:
+        """The console's record toggle: start (or stop) recording free runs now; a
+        running study session's file is not touched (it ends with the session)."""
+        self.free_run = bool(on)
+        if self._session is not None:
+            return
+        if on and self._writer is None:
+            self.start_free_run()
+        elif not on and self._writer is not None:
+            self.stop(wait=True)  # the file is complete when this returns
+
+    def state(self) -> dict[str, Any]:
+        """What is being recorded now (``GET /api/recording``)."""
+        w = self._writer
+        return {
+            "recording": w is not None,
+            "file": None if w is None else w.path.name,
+            "session_id": self._session,
+            "free_run": self.free_run,
+            "dropped": 0 if w is None else w.stats.dropped,
+        }
+
     def start_free_run(self) -> Path:
         return self.start(f"run-{_stamp()}.mcap", kind="free_run")
 

@@ -1,5 +1,7 @@
-"""Recordings of study sessions (docs/recording.md): download, the dashboard's timeline
-and camera frames. Same access as the study API: any logged-in user reads.
+"""Recordings (docs/recording.md): the console's record toggle (``GET``/``PUT
+/api/recording``: any logged-in user reads, operators, clinicians and admins change it)
+and the files of study sessions (download, the dashboard's timeline and camera frames:
+same access as the study API).
 
 Files live in ``app.state.recordings_dir``; a session names its files (in the order they
 were recorded: a resumed session has one per start), addressed here by position ``n``.
@@ -14,9 +16,11 @@ from fastapi import APIRouter, Depends, HTTPException, Query
 from fastapi import Path as PathParam
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, Response
+from pydantic import BaseModel, ConfigDict
 from starlette.requests import HTTPConnection
 
 from core.errors import UserError
+from server.auth.deps import AuthDep, CurrentUser, Writer
 from server.routes.deps import DbId
 from server.routes.study import get_study, study_access
 from server.study.service import NotFound, StudyService
@@ -25,7 +29,51 @@ from server.study.service import NotFound, StudyService
 RecordingNo = Annotated[int, PathParam(ge=0, le=10_000, description="recording number")]
 StudyDep = Annotated[StudyService, Depends(get_study)]
 
-router = APIRouter(prefix="/api", tags=["recordings"], dependencies=[Depends(study_access)])
+router = APIRouter(prefix="/api", tags=["recordings"])
+#: The session recordings: same access as the study API.
+sessions = APIRouter(dependencies=[Depends(study_access)])
+
+
+class RecordingState(BaseModel):
+    recording: bool  # a file is open
+    file: str | None
+    session_id: int | None  # the study session being recorded, if that is what it is
+    free_run: bool  # runs outside study sessions are recorded (the console's toggle)
+    dropped: int  # items the current file lost to a full queue
+
+
+class RecordingToggle(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True)
+    free_run: bool
+
+
+def _recording(conn: HTTPConnection) -> Any:
+    rec = getattr(conn.app.state, "recording", None)
+    if rec is None:
+        raise HTTPException(404, "this server does not record")
+    return rec
+
+
+@router.get("/recording", response_model=RecordingState)
+def recording_state(conn: HTTPConnection, user: CurrentUser) -> RecordingState:
+    """What the console is recording now."""
+    return RecordingState(**_recording(conn).state())
+
+
+@router.put("/recording", response_model=RecordingState)
+async def toggle_recording(
+    conn: HTTPConnection, body: RecordingToggle, user: Writer, auth: AuthDep
+) -> RecordingState:
+    """Record free runs from now on (or stop). Study sessions are always recorded."""
+    rec = _recording(conn)
+    try:
+        await run_in_threadpool(rec.set_free_run, body.free_run)
+    except OSError as e:
+        raise HTTPException(409, f"cannot record: {e}") from None
+    await run_in_threadpool(
+        auth.audit.write, "recording.toggle", user.username, free_run=body.free_run
+    )
+    return RecordingState(**rec.state())
 
 
 def _file(conn: HTTPConnection, study: StudyService, sid: int, n: int) -> Path:
@@ -45,13 +93,13 @@ def _file(conn: HTTPConnection, study: StudyService, sid: int, n: int) -> Path:
     return path
 
 
-@router.get("/sessions/{sid}/recordings/{n}")
+@sessions.get("/sessions/{sid}/recordings/{n}")
 def download(conn: HTTPConnection, sid: DbId, n: RecordingNo, study: StudyDep) -> FileResponse:
     path = _file(conn, study, sid, n)
     return FileResponse(path, media_type="application/octet-stream", filename=path.name)
 
 
-@router.get("/sessions/{sid}/recordings/{n}/timeline")
+@sessions.get("/sessions/{sid}/recordings/{n}/timeline")
 async def timeline(
     conn: HTTPConnection, sid: DbId, n: RecordingNo, study: StudyDep
 ) -> dict[str, Any]:
@@ -65,7 +113,7 @@ async def timeline(
     return {**out, "file": path.name}
 
 
-@router.get("/sessions/{sid}/recordings/{n}/frame")
+@sessions.get("/sessions/{sid}/recordings/{n}/frame")
 async def frame(
     conn: HTTPConnection,
     sid: DbId,
@@ -85,3 +133,6 @@ async def frame(
     return Response(
         data, media_type=f"image/{fmt}", headers={"Cache-Control": "private, max-age=3600"}
     )
+
+
+router.include_router(sessions)

@@ -69,6 +69,7 @@ class StudyServed:
     console: Console
     clock: SteppedClock
     clients: list[httpx.Client] = field(default_factory=list)
+    recording: Any = None  # the ConsoleRecording, with recordings_dir
 
     def api(self, username: str = "clara") -> httpx.Client:
         """An HTTP client signed in as ``username`` (bearer token)."""
@@ -124,10 +125,11 @@ def study_served(
         cfg = console.config.model_copy(update={"recordings_dir": recordings_dir})
         recording = build_recording(console, cfg, study=study, auth=auth)
         app.state.recordings_dir = recordings_dir
+        app.state.recording = recording
     server = ServerThread(app, host="127.0.0.1", port=0)
     console.start()
     server.start()
-    s = StudyServed(server.url, auth, study, console, clock)
+    s = StudyServed(server.url, auth, study, console, clock, recording=recording)
     try:
         yield s
     finally:

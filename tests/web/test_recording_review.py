@@ -93,3 +93,20 @@ def test_scrub_a_sessions_recording_and_download_it(
     with open(saved, "rb") as f:
         n_camera = sum(1 for _ in make_reader(f).iter_messages(topics=["/camera"]))
     assert n_camera == frames
+
+
+def test_the_console_page_toggles_recording(page: Any, served: StudyServed, tmp_path: Path) -> None:
+    from playwright.sync_api import expect
+
+    sign_in(page, served.url, "olga", "/")
+    toggle = page.get_by_test_id("record-toggle")
+    status = page.get_by_test_id("record-status")
+    expect(status).to_have_text("not recording", timeout=TIMEOUT_MS)
+    toggle.click()
+    expect(toggle).to_have_attribute("data-on", "true", timeout=TIMEOUT_MS)
+    expect(status).to_contain_text("free run → run-")
+    name = status.inner_text().split("→ ")[1]
+    toggle.click()
+    expect(status).to_have_text("not recording", timeout=TIMEOUT_MS)
+    with open(tmp_path / "rec" / name, "rb") as f:
+        assert make_reader(f).get_summary() is not None  # a complete file

@@ -9,6 +9,7 @@ import { byTestId, setData, setText } from "./dom";
 import { WristGauge } from "./gauge";
 import { ControlChannel } from "./control_channel";
 import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
+import { RecordToggle } from "./recording";
 import { SettingsPanel } from "./settings";
 import { Traces } from "./traces";
 import { ActionLog, ReleaseWatch } from "./actionlog";
@@ -172,6 +173,9 @@ function main(me: Me | null): void {
   const traces = new Traces(byTestId("trace-uncertainty"), byTestId("trace-probability"));
   const view = new ConsoleView(new WristGauge(byTestId("wrist-gauge")));
   const settings = new SettingsPanel();
+  const record = new RecordToggle(mayControl);
+  void record.refresh();
+  window.setInterval(() => void record.refresh(), 5000); // sessions start and stop it too
   const rate = new RateMeter();
   const status = byTestId("settings-status");
   const banner = new StudyBanner();

@@ -64,3 +64,30 @@ def test_recordings_need_a_login(served: StudyServed) -> None:
     sid = record_session(served)
     r = httpx.get(f"{served.url}/api/sessions/{sid}/recordings/0")
     assert r.status_code == 401
+
+
+def test_the_record_toggle_records_free_runs(served: StudyServed, tmp_path: Path) -> None:
+    observer, operator = served.api("otto"), served.api("olga")
+    assert observer.get("/api/recording").json()["recording"] is False
+    r = observer.put("/api/recording", json={"free_run": True})
+    assert r.status_code == 403
+    assert operator.put("/api/recording", json={"free_run": "yes"}).status_code == 422
+    on = operator.put("/api/recording", json={"free_run": True}).json()
+    assert on["recording"] is True and on["free_run"] is True and on["session_id"] is None
+    assert on["file"].startswith("run-") and on["file"].endswith(".mcap")
+    off = operator.put("/api/recording", json={"free_run": False}).json()
+    assert off == {
+        "recording": False,
+        "file": None,
+        "session_id": None,
+        "free_run": False,
+        "dropped": 0,
+    }
+    from server.recording.reader import is_complete
+
+    assert is_complete(tmp_path / "rec" / on["file"])  # closed when the toggle went off
+    toggles = served.auth.audit.entries(action="recording.toggle")
+    assert [(e.username, e.detail) for e in toggles] == [
+        ("olga", {"free_run": False}),
+        ("olga", {"free_run": True}),
+    ]

@@ -1,0 +1,61 @@
+// The console's record toggle: free runs to an MCAP file (docs/recording.md). Study
+// sessions are always recorded; the state comes from GET /api/recording, changes are
+// PUT there (operators, clinicians, admins; observers see the state only).
+
+import { get, request } from "./common/http";
+import { byTestId, setText } from "./dom";
+
+interface RecordingState {
+  recording: boolean;
+  file: string | null;
+  session_id: number | null;
+  free_run: boolean;
+  dropped: number;
+}
+
+export class RecordToggle {
+  private readonly button = byTestId<HTMLButtonElement>("record-toggle");
+  private readonly status = byTestId("record-status");
+  private state: RecordingState | null = null;
+
+  constructor(mayChange: boolean) {
+    this.button.disabled = !mayChange;
+    this.button.addEventListener("click", () => {
+      this.button.blur(); // keys back to the arm
+      void this.set(!(this.state?.free_run ?? false));
+    });
+  }
+
+  async refresh(): Promise<void> {
+    try {
+      this.show(await get<RecordingState>("/api/recording", { redirectOn401: false }));
+    } catch (e) {
+      this.button.disabled = true;
+      setText(this.status, e instanceof Error ? e.message : String(e));
+    }
+  }
+
+  private async set(on: boolean): Promise<void> {
+    try {
+      this.show(await request<RecordingState>("PUT", "/api/recording", { free_run: on }));
+    } catch (e) {
+      setText(this.status, `not changed: ${e instanceof Error ? e.message : String(e)}`);
+      this.status.classList.add("error");
+    }
+  }
+
+  private show(s: RecordingState): void {
+    this.state = s;
+    this.status.classList.remove("error");
+    this.button.dataset["on"] = String(s.free_run);
+    this.button.setAttribute("aria-pressed", String(s.free_run));
+    setText(this.button, s.free_run ? "Recording runs ●" : "Record runs");
+    this.status.dataset["recording"] = String(s.recording);
+    setText(
+      this.status,
+      s.recording
+        ? `${s.session_id !== null ? `session ${s.session_id}` : "free run"} → ${s.file ?? ""}${s.dropped > 0 ? ` (${s.dropped} dropped)` : ""}`
+        : "not recording",
+    );
+  }
+}
