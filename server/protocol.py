@@ -190,6 +190,11 @@ class HelloMessage(_Wire):
         default_factory=list,
         description="camera viewpoints of the 3-D view, the default first",
     )
+    replay: str | None = Field(
+        default=None,
+        description="set when the console plays back a recording (grasp replay --serve): "
+        "what is played, e.g. 'session-3.mcap at 2×'; null for a live run",
+    )
 
 
 # --------------------------------------------------------------------------- control

@@ -46,8 +46,19 @@ def cmd_repair(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from server.recording.replay import format_report, replay, write_report
 
+    if args.serve:
+        if args.run is not None:
+            raise UserError("--serve plays the recording as it is; leave out --run")
+        from server.recording.serve import serve_playback
+        from server.settings import load_config
+
+        overrides = {"host": args.host, "port": args.port, "database_url": args.database_url}
+        config = load_config(None, {k: v for k, v in overrides.items() if v is not None})
+        return serve_playback(args.file, config, speed=args.speed)
     if args.run is None:
-        raise UserError("give the recognizer to replay with, e.g. --run models/checkpoints/bgru")
+        raise UserError(
+            "give the recognizer to replay with (--run models/checkpoints/bgru) or --serve"
+        )
     r = replay(
         args.file,
         args.run,
@@ -118,17 +129,21 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
     p = sub.add_parser(
         "replay",
-        help="run a recognizer over a recording's frames and compare with what was recorded",
+        help="a recognizer over a recording's frames compared with the recorded one; --serve",
         formatter_class=fmt,
         description=(
             "Replay the camera frames of a recording through a recognizer (its run folder:\n"
             "head and calibrator) and compare with the recorded estimates: target agreement,\n"
             "p̂ differences, and when autonomy acted / would have acted with the recorded or\n"
             "the given θ, dwell and hysteresis. Writes FILE-replay-MODEL.json (summary) and\n"
-            ".csv (p̂ traces per frame) unless --out is given.\n\n"
+            ".csv (p̂ traces per frame) unless --out is given.\n"
+            "--serve instead plays the recording back in the console (its web app, with\n"
+            "login) at --speed times real time: observers see it as a live run, marked as a\n"
+            "replay; nothing can be controlled.\n\n"
             "examples:\n"
             "  grasp replay session-3.mcap --run models/checkpoints/bgru\n"
             "  grasp replay run.mcap --run models/checkpoints/bmlp --threshold 0.7 --dwell 3\n"
+            "  grasp replay session-3.mcap --serve --speed 2 --port 8001  # observers watch\n"
         ),
     )
     p.add_argument("file", type=Path)
@@ -138,4 +153,13 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--dwell", dest="dwell_frames", type=int, default=None, help="dwell frames")
     p.add_argument("--hysteresis", type=float, default=None, help="hysteresis h")
     p.add_argument("--out", type=Path, default=None, help="report path (without suffix)")
+    p.add_argument(
+        "--serve", action="store_true", help="play it back in the console for remote review"
+    )
+    p.add_argument("--speed", type=float, default=1.0, help="with --serve: 1 = real time")
+    p.add_argument("--host", default=None, help="with --serve: interface (127.0.0.1)")
+    p.add_argument("--port", type=int, default=None, help="with --serve: HTTP port (8000)")
+    p.add_argument(
+        "--database", dest="database_url", default=None, help="with --serve: accounts database"
+    )
     p.set_defaults(func=cmd_replay)

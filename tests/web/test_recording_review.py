@@ -110,3 +110,32 @@ def test_the_console_page_toggles_recording(page: Any, served: StudyServed, tmp_
     expect(status).to_have_text("not recording", timeout=TIMEOUT_MS)
     with open(tmp_path / "rec" / name, "rb") as f:
         assert make_reader(f).get_summary() is not None  # a complete file
+
+
+def test_a_replay_in_the_console_is_marked_as_one(
+    page: Any, web_dist: Path, tmp_path: Path
+) -> None:
+    from playwright.sync_api import expect
+
+    from server.app import ServerThread, create_app
+    from server.recording.playback import PlaybackBackend
+    from tests.server.auth.helpers import browser_login, login_token, make_auth
+    from tests.server.recording.test_playback import recorded
+
+    backend = PlaybackBackend(recorded(tmp_path, n=300), speed=1.0)
+    auth = make_auth(tmp_path / "db")
+    server = ServerThread(create_app(backend, auth=auth, web_dist=web_dist), port=0)
+    try:
+        server.start()
+        backend.start()
+        browser_login(page, server.url, login_token(auth, "obs"))
+        page.goto(server.url + "/")
+        expect(page.get_by_test_id("replay-banner")).to_be_visible(timeout=TIMEOUT_MS)
+        expect(page.get_by_test_id("replay-banner-text")).to_have_text("run.mcap at 1×")
+        expect(page.get_by_test_id("wrist-actual")).to_have_attribute(
+            "data-deg", "40.00", timeout=TIMEOUT_MS
+        )
+    finally:
+        server.stop()
+        backend.stop()
+        auth.close()

@@ -297,6 +297,11 @@ function main(me: Me | null): void {
       status.classList.add("error");
     }
     loopHz = loopHz ?? h.rate_hz;
+    // A recording played back (grasp replay --serve): say so, nothing to control.
+    const replay = h.replay ?? null;
+    byTestId("replay-banner").hidden = replay === null;
+    setText(byTestId("replay-banner-text"), replay ?? "");
+    document.body.dataset["replay"] = String(replay !== null);
     settings.apply(h.settings);
     picker.show(h.targets);
     viser.show(h.viser_url, h.view_presets ?? []);

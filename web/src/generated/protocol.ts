@@ -166,6 +166,8 @@ export interface HelloMessage {
   camera: boolean;
   /** camera viewpoints of the 3-D view, the default first */
   view_presets?: ViewPreset[];
+  /** set when the console plays back a recording (grasp replay --serve): what is played, e.g. 'session-3.mcap at 2×'; null for a live run; default null */
+  replay?: string | null;
 }
 
 /** A key went down. Clients must not send auto-repeats (the server ignores them). */
