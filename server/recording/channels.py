@@ -188,7 +188,11 @@ CHANNELS: tuple[ChannelSpec, ...] = (
     ChannelSpec("/camera", "foxglove.CompressedImage", "each new camera frame (30 Hz in the demo)"),
     ChannelSpec("/estimate", "grasp.Estimate", "each new estimate (one per new frame)"),
     ChannelSpec("/arm", "grasp.Arm", "every control-loop tick (30 Hz)"),
-    ChannelSpec("/autonomy", "grasp.Autonomy", "first tick, then on each change"),
+    ChannelSpec(
+        "/autonomy",
+        "grasp.Autonomy",
+        "first tick, then on each change (the reason names p̂: most ticks while holding)",
+    ),
     ChannelSpec("/loop", "grasp.Loop", "every control-loop tick (30 Hz)"),
     ChannelSpec("/reach", "grasp.Reach", "first tick, then on each change"),
     ChannelSpec("/tf", "foxglove.FrameTransforms", "every tick while the arm has a pose"),
