@@ -35,6 +35,7 @@ sessions = APIRouter(dependencies=[Depends(study_access)])
 
 
 class RecordingState(BaseModel):
+    available: bool = True  # this server records (false: the toggle does nothing)
     recording: bool  # a file is open
     file: str | None
     session_id: int | None  # the study session being recorded, if that is what it is
@@ -50,14 +51,24 @@ class RecordingToggle(BaseModel):
 def _recording(conn: HTTPConnection) -> Any:
     rec = getattr(conn.app.state, "recording", None)
     if rec is None:
-        raise HTTPException(404, "this server does not record")
+        raise HTTPException(409, "this server does not record (it was started without it)")
     return rec
 
 
 @router.get("/recording", response_model=RecordingState)
 def recording_state(conn: HTTPConnection, user: CurrentUser) -> RecordingState:
     """What the console is recording now."""
-    return RecordingState(**_recording(conn).state())
+    rec = getattr(conn.app.state, "recording", None)
+    if rec is None:
+        return RecordingState(
+            available=False,
+            recording=False,
+            file=None,
+            session_id=None,
+            free_run=False,
+            dropped=0,
+        )
+    return RecordingState(**rec.state())
 
 
 @router.put("/recording", response_model=RecordingState)

@@ -6,6 +6,8 @@ import { get, request } from "./common/http";
 import { byTestId, setText } from "./dom";
 
 interface RecordingState {
+  /** false: this server was started without recording; the toggle does nothing. */
+  available: boolean;
   recording: boolean;
   file: string | null;
   session_id: number | null;
@@ -18,7 +20,10 @@ export class RecordToggle {
   private readonly status = byTestId("record-status");
   private state: RecordingState | null = null;
 
+  private readonly mayChange: boolean;
+
   constructor(mayChange: boolean) {
+    this.mayChange = mayChange;
     this.button.disabled = !mayChange;
     this.button.addEventListener("click", () => {
       this.button.blur(); // keys back to the arm
@@ -47,6 +52,12 @@ export class RecordToggle {
   private show(s: RecordingState): void {
     this.state = s;
     this.status.classList.remove("error");
+    if (!s.available) {
+      this.button.disabled = true;
+      setText(this.status, "this server does not record");
+      return;
+    }
+    this.button.disabled = !this.mayChange;
     this.button.dataset["on"] = String(s.free_run);
     this.button.setAttribute("aria-pressed", String(s.free_run));
     setText(this.button, s.free_run ? "Recording runs ●" : "Record runs");

@@ -77,6 +77,7 @@ def test_the_record_toggle_records_free_runs(served: StudyServed, tmp_path: Path
     assert on["file"].startswith("run-") and on["file"].endswith(".mcap")
     off = operator.put("/api/recording", json={"free_run": False}).json()
     assert off == {
+        "available": True,
         "recording": False,
         "file": None,
         "session_id": None,
@@ -91,3 +92,12 @@ def test_the_record_toggle_records_free_runs(served: StudyServed, tmp_path: Path
         ("olga", {"free_run": False}),
         ("olga", {"free_run": True}),
     ]
+
+
+def test_a_server_without_recording_says_so(tmp_path: Path) -> None:
+    with study_served(tmp_path, tmp_path / "console.db") as served:
+        api = served.api("olga")
+        got = api.get("/api/recording")
+        assert got.status_code == 200 and got.json()["available"] is False
+        r = api.put("/api/recording", json={"free_run": True})
+        assert r.status_code == 409 and "does not record" in r.json()["detail"]
