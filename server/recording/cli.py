@@ -148,10 +148,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("file", type=Path)
     p.add_argument("--run", type=Path, default=None, help="run folder of the recognizer")
-    p.add_argument("--seed", type=int, default=None, help="MC-dropout seed (default: recorded)")
-    p.add_argument("--threshold", type=float, default=None, help="θ (default: recorded)")
-    p.add_argument("--dwell", dest="dwell_frames", type=int, default=None, help="dwell frames")
-    p.add_argument("--hysteresis", type=float, default=None, help="hysteresis h")
+    p.add_argument(
+        "--seed", type=int, default=None, help="MC-dropout seed; omitted: the recorded one"
+    )
+    p.add_argument("--threshold", type=float, default=None, help="θ; omitted: the recorded one")
+    p.add_argument(
+        "--dwell",
+        dest="dwell_frames",
+        type=int,
+        default=None,
+        help="dwell frames; omitted: recorded",
+    )
+    p.add_argument("--hysteresis", type=float, default=None, help="hysteresis h; omitted: recorded")
     p.add_argument("--out", type=Path, default=None, help="report path (without suffix)")
     p.add_argument(
         "--serve", action="store_true", help="play it back in the console for remote review"
