@@ -300,6 +300,12 @@ class McapWriter:
                 self.stats.flushes += 1
                 last_flush = mono
                 dirty = False
+                log.debug(
+                    "recording %s flushed: %d ticks, %d messages",
+                    self.path.name,
+                    self.stats.ticks,
+                    self.stats.total(),
+                )
                 if self.on_flush is not None:
                     self.on_flush(self.stats)
 
