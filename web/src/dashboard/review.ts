@@ -107,7 +107,12 @@ export class RecordingReview {
         height: 260,
         legend: { show: true, live: false },
         cursor: { drag: { x: false, y: false } },
-        scales: { x: { time: false }, y: { range: [0, 1.05] }, deg: { range: [-95, 95] } },
+        // p̂ is in [0, 1]; entropy reaches ln K (1.39 nats for four classes)
+        scales: {
+          x: { time: false },
+          y: { range: (_u, _min, max) => [0, Math.max(1.05, max * 1.05)] },
+          deg: { range: [-95, 95] },
+        },
         axes: [
           { stroke: muted, grid, ticks: grid, values: (_u, s) => s.map((v) => `${Number(v.toFixed(1))} s`) },
           { stroke: muted, grid, ticks: grid, scale: "y", label: "p̂ · nats", size: 44 },
