@@ -66,6 +66,20 @@ def _add_console_flags(p: argparse.ArgumentParser, *, devices: bool) -> None:
         help="control-loop rate in Hz (30)",
     )
     p.add_argument(
+        "--record",
+        type=Path,
+        metavar="DIR",
+        default=argparse.SUPPRESS,
+        help="record every run to MCAP files in DIR (study sessions always are)",
+    )
+    p.add_argument(
+        "--record-camera",
+        dest="record_camera",
+        choices=("jpeg", "png"),
+        default=argparse.SUPPRESS,
+        help="camera frames in recordings: jpeg (default) or lossless png (exact replay)",
+    )
+    p.add_argument(
         "--database",
         dest="database_url",
         default=argparse.SUPPRESS,
@@ -99,6 +113,10 @@ def _overrides(args: argparse.Namespace, **fixed: Any) -> dict[str, Any]:
     keys = ("host", "port", "viser_port", "devices", "model", "checkpoints", "threshold", "mode")
     extra = ("rate_hz", "database_url", "ssl_certfile", "ssl_keyfile", "insecure_remote")
     out = {k: getattr(args, k, None) for k in (*keys, *extra)}
+    if getattr(args, "record", None) is not None:  # --record DIR
+        out["record"] = True
+        out["recordings_dir"] = args.record
+    out["record_camera"] = getattr(args, "record_camera", None)
     if getattr(args, "no_viser", False):
         out["viser"] = False
     out.update(fixed)
@@ -150,6 +168,12 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
         raise
     app = create_app(console, auth=auth, web_dist=config.web_dist)
     attach_study(app, study)
+    # Recording (docs/recording.md): every study session, free runs with --record.
+    from server.recording.setup import build_recording
+
+    recording = build_recording(console, config, study=study, auth=auth)
+    app.state.recording = recording
+    app.state.recordings_dir = config.recordings_dir
     try:
         server = ServerThread(
             app,
@@ -181,6 +205,8 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
         previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
     try:
         console.start()
+        if config.record:
+            recording.start_free_run()
         server.start()
         url = server.url
         print(f"console:  {url}/", flush=True)
@@ -203,6 +229,7 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
         print("stopping", flush=True)
     finally:
         server.stop()
+        recording.close()
         console.stop()
         study.close()
         auth.close()
@@ -240,6 +267,9 @@ def cmd_bench_console(args: argparse.Namespace) -> int:
         rate_hz=args.rate_hz,
         checkpoints=args.checkpoints,
         model=args.model,
+        record=args.record,
+        reach=args.reach,
+        in_process=not args.loop_process,
     )
     if args.json:
         print(json.dumps(report, indent=2))
@@ -317,6 +347,7 @@ def register(sub: Commands) -> None:
             "  grasp serve                                  # simulated arm, 127.0.0.1:8000\n"
             "  grasp serve --devices real --config arm.toml # camera + Maestro from a file\n"
             "  grasp serve --port 9000 --no-viser --threshold 0.6\n"
+            "  grasp serve --record recordings/             # MCAP file of every run\n"
             "  grasp serve --host 0.0.0.0 --ssl-certfile cert.pem --ssl-keyfile key.pem\n"
         ),
     )
@@ -352,6 +383,7 @@ def register(sub: Commands) -> None:
             "examples:\n"
             "  grasp bench console\n"
             "  grasp bench console --seconds 20 --observers 1 10 --json\n"
+            "  grasp bench console --reach --record   # with vs without recording\n"
         ),
     )
     p.add_argument("--seconds", type=float, default=10.0, help="measuring time per run")
@@ -359,6 +391,18 @@ def register(sub: Commands) -> None:
     p.add_argument("--rate", type=float, dest="rate_hz", default=30.0, help="loop rate in Hz")
     p.add_argument("--model", choices=MODEL_NAMES, default="bmlp")
     p.add_argument("--checkpoints", type=Path, default=None, help="trained models folder")
+    p.add_argument(
+        "--record", action="store_true", help="record to MCAP meanwhile (size in the report)"
+    )
+    p.add_argument(
+        "--reach", action="store_true", help="the simulated arm keeps reaching (scripted run)"
+    )
+    p.add_argument(
+        "--loop-process",
+        dest="loop_process",
+        action="store_true",
+        help="the loop in its own process, as grasp serve runs it (default: in this one)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_bench_console)
 

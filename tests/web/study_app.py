@@ -9,6 +9,7 @@ tests need). Nothing here waits by sleeping.
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -22,9 +23,12 @@ from server.app import ServerThread, create_app
 from server.auth import Auth
 from server.console import Console
 from server.db import open_database, sqlite_url
+from server.protocol import KeyDown, KeyUp
 from server.routes.study import attach_study
 from server.settings import ConsoleConfig
+from server.study.schemas import ParticipantCreate
 from server.study.service import StudyService
+from server.telemetry import Snapshot
 from tests.web.stand_ins import (
     TARGETS,
     DemoArm,
@@ -65,6 +69,7 @@ class StudyServed:
     console: Console
     clock: SteppedClock
     clients: list[httpx.Client] = field(default_factory=list)
+    recording: Any = None  # the ConsoleRecording, with recordings_dir
 
     def api(self, username: str = "clara") -> httpx.Client:
         """An HTTP client signed in as ``username`` (bearer token)."""
@@ -98,8 +103,11 @@ def _console() -> Console:
 
 
 @contextlib.contextmanager
-def study_served(web_dist: Path, db_path: Path) -> Iterator[StudyServed]:
-    """Console + auth + study on one SQLite file, served by uvicorn on 127.0.0.1."""
+def study_served(
+    web_dist: Path, db_path: Path, *, recordings_dir: Path | None = None
+) -> Iterator[StudyServed]:
+    """Console + auth + study on one SQLite file, served by uvicorn on 127.0.0.1; with
+    ``recordings_dir`` every session is recorded there (docs/recording.md)."""
     db = open_database(sqlite_url(db_path))
     auth = Auth(db)
     for name, (password, role) in USERS.items():
@@ -110,16 +118,26 @@ def study_served(web_dist: Path, db_path: Path) -> Iterator[StudyServed]:
     console = _console()
     app = create_app(console, auth=auth, web_dist=web_dist)
     attach_study(app, study)
+    recording = None
+    if recordings_dir is not None:
+        from server.recording.setup import build_recording
+
+        cfg = console.config.model_copy(update={"recordings_dir": recordings_dir})
+        recording = build_recording(console, cfg, study=study, auth=auth)
+        app.state.recordings_dir = recordings_dir
+        app.state.recording = recording
     server = ServerThread(app, host="127.0.0.1", port=0)
     console.start()
     server.start()
-    s = StudyServed(server.url, auth, study, console, clock)
+    s = StudyServed(server.url, auth, study, console, clock, recording=recording)
     try:
         yield s
     finally:
         for c in s.clients:
             c.close()
         server.stop()
+        if recording is not None:
+            recording.close()
         console.stop()
         study.close()
         db.close()
@@ -147,3 +165,32 @@ def sign_in(page: Any, base_url: str, username: str, next_path: str = "/") -> No
     page.get_by_test_id("login-password").fill(USERS[username][0])
     page.get_by_test_id("login-submit").click()
     expect(page.get_by_test_id("nav-user")).to_have_text(username, timeout=TIMEOUT_MS)
+
+
+def record_session(served: StudyServed, ticks: int = 60) -> int:
+    """A study session of ``ticks`` control-loop ticks with a key press and a mark."""
+    seen = [0]
+    enough = threading.Event()
+    halfway = threading.Event()
+
+    def count(snap: Snapshot) -> None:
+        seen[0] += 1
+        if seen[0] >= ticks // 2:
+            halfway.set()
+        if seen[0] >= ticks:
+            enough.set()
+
+    p = served.study.create_participant(ParticipantCreate(code="P01"))
+    sid = served.study.start_next(p.id).id
+    served.console.tick_listeners.append(count)
+    try:
+        assert halfway.wait(10)
+        served.console.control(KeyDown(type="keydown", key="left"), source="pw")
+        served.console.control(KeyUp(type="keyup", key="left"), source="pw")
+        served.study.mark(sid)
+        assert enough.wait(10)
+    finally:
+        served.console.tick_listeners.remove(count)
+    served.study.stop(sid)
+    served.study.flush()
+    return sid

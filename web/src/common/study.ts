@@ -4,6 +4,7 @@
 import type {
   Mode,
   Participant,
+  RecordingTimeline,
   ParticipantDetail,
   Results,
   SessionDetail,
@@ -71,6 +72,9 @@ export const api = {
   startSession: (participantId: number): Promise<SessionDetail> =>
     post<SessionDetail>("/api/sessions", { participant_id: participantId }),
   session: (id: number): Promise<SessionDetail> => get<SessionDetail>(`/api/sessions/${id}`),
+  /** One recording of a session on one time axis (``server/recording/review.py``). */
+  timeline: (id: number, n: number): Promise<RecordingTimeline> =>
+    get<RecordingTimeline>(`/api/sessions/${id}/recordings/${n}/timeline`),
   /** The running session without its events, or null. */
   current: (): Promise<SessionDetail | null> => get<SessionDetail | null>("/api/sessions/current"),
   mark: (id: number): Promise<SessionDetail> => post<SessionDetail>(`/api/sessions/${id}/mark`),

@@ -18,6 +18,7 @@ import type {
   SessionSummary,
 } from "../generated/protocol";
 import { DetailTrace, traceData } from "./detail";
+import { RecordingReview } from "./review";
 import { renderBars } from "./plot";
 import type { BarGroup } from "./plot";
 
@@ -74,6 +75,7 @@ class Dashboard {
   private errorsKey = "";
   private readonly status = byTestId("dash-status");
   private readonly trace = new DetailTrace(byTestId("detail-trace"));
+  private readonly review = new RecordingReview();
 
   async init(): Promise<void> {
     this.me = await getMe();
@@ -543,6 +545,7 @@ class Dashboard {
     // The live marks (an undone mark is not drawn as one).
     byTestId("detail-marks").replaceChildren(...splitItems(markTimes(s), "detail-mark"));
     byTestId("detail-errors").replaceChildren(...this.errorItems(s, "detail-error"));
+    void this.review.show(s);
     const url = new URL(window.location.href);
     url.searchParams.set("session", String(id));
     window.history.replaceState(null, "", url);
