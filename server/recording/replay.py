@@ -29,8 +29,8 @@ from tqdm import tqdm
 from core.errors import UserError
 from core.frame import Frame
 from models.estimate import Estimate
+from server.control.wrist import AutonomyState, WristConfig, WristControlUnit
 from server.recording.reader import messages, read_records
-from server.wrist_control import AutonomyState, WristConfig, WristControlUnit
 
 log = logging.getLogger(__name__)
 

@@ -24,10 +24,10 @@ def build_recording(
     """A recording of ``console`` into ``config.recordings_dir``: every study session of
     ``study``, free runs when ``config.record``; lease changes of ``auth``."""
     scene = None
-    if config.devices == "sim":
+    if config.devices.kind == "sim":
         from server.recording.scene import scene_update
 
-        scene = scene_update(config.sim.permutation, undefined=config.sim.undefined)
+        scene = scene_update(config.devices.sim.permutation, undefined=config.devices.sim.undefined)
 
     def metadata() -> dict[str, str]:
         rec = getattr(console, "recognizer", None)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from server.console import build_console
+from server.assembly import build_console
 from server.protocol import KeyDown, KeyUp, ScriptedRun, SettingsUpdate
 from server.recording import CHANNELS
 from server.recording.reader import messages, summary

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from grasp.cli import main
-from server.console import build_console
+from server.assembly import build_console
 from server.protocol import ScriptedRun
 from server.recording.replay import replay
 from server.recording.setup import build_recording
