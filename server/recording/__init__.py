@@ -1,18 +1,7 @@
-"""Recording console runs to MCAP files (docs/recording.md), reading them back, replay."""
+"""Recording console runs to MCAP files (docs/recording.md), reading them back, replay.
 
-from server.recording.channels import CHANNELS, ChannelSpec
-from server.recording.reader import Message, messages, repair, summary
-from server.recording.recorder import ConsoleRecording
-from server.recording.writer import McapWriter, WriterStats
-
-__all__ = [
-    "CHANNELS",
-    "ChannelSpec",
-    "ConsoleRecording",
-    "McapWriter",
-    "Message",
-    "WriterStats",
-    "messages",
-    "repair",
-    "summary",
-]
+Modules: ``channels`` (topics and schemas), ``writer`` (the writer thread), ``recorder``
+(what a console run records), ``reader`` (complete and crash-truncated files, repair),
+``review`` (the dashboard's timeline), ``replay`` and ``playback``, ``cli``. Nothing is
+imported here, so the command line's help stays light.
+"""

@@ -7,7 +7,7 @@ import json
 import logging
 from pathlib import Path
 
-from core.cliargs import HelpFormatter
+from core.cliargs import HelpFormatter, add_seed
 from core.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -148,9 +148,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     p.add_argument("file", type=Path)
     p.add_argument("--run", type=Path, default=None, help="run folder of the recognizer")
-    p.add_argument(
-        "--seed", type=int, default=None, help="MC-dropout seed; omitted: the recorded one"
-    )
+    add_seed(p, default=None, help="MC-dropout seed; omitted: the recorded one")
     p.add_argument("--threshold", type=float, default=None, help="θ; omitted: the recorded one")
     p.add_argument(
         "--dwell",

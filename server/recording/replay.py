@@ -150,7 +150,7 @@ def replay(
     rec_cfg = WristConfig(
         threshold=float(settings.get("threshold", 0.5)),
         suspend_s=float(settings.get("suspend_s", 3.0)),
-        mode=str(settings.get("mode", "shared")),
+        mode="manual" if settings.get("mode") == "manual" else "shared",
         hysteresis=float(settings.get("hysteresis", 0.0)),
         dwell_frames=int(settings.get("dwell_frames", 1)),
     )

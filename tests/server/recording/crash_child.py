@@ -8,7 +8,8 @@ import threading
 import time
 from pathlib import Path
 
-from server.recording import ConsoleRecording, WriterStats
+from server.recording.recorder import ConsoleRecording
+from server.recording.writer import WriterStats
 from tests.server._fakes import make_snapshot
 
 

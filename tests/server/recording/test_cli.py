@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from grasp.cli import main
-from server.recording import McapWriter
+from server.recording.writer import McapWriter
 from tests.server._fakes import make_snapshot
 
 

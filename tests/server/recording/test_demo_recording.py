@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 
 from server.assembly import build_console
 from server.protocol import KeyDown, KeyUp, ScriptedRun, SettingsUpdate
-from server.recording import CHANNELS
+from server.recording.channels import CHANNELS
 from server.recording.reader import messages, summary
 from server.recording.setup import build_recording
 from server.settings import load_config

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from server.recording import CHANNELS
+from server.recording.channels import CHANNELS
 
 DOC = Path(__file__).resolve().parents[3] / "docs" / "recording.md"
 

@@ -10,9 +10,9 @@ from pathlib import Path
 from websockets.asyncio.client import connect
 
 from server.app import ServerThread, create_app
-from server.recording import McapWriter
 from server.recording.playback import PlaybackBackend
 from server.recording.reader import messages
+from server.recording.writer import McapWriter
 from tests.server._fakes import make_snapshot
 from tests.server.auth.helpers import bearer, login_token, make_auth
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from server.recording import McapWriter
 from server.recording.channels import forearm_rotation, quat_from_matrix, wrist_rotation
 from server.recording.reader import messages, summary
+from server.recording.writer import McapWriter
 from tests.server._fakes import make_snapshot
 
 
