@@ -4,7 +4,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from models.experiment import (
+from models.evaluation import (
     FrameResults,
     accuracy_mask,
     compute_metrics,
