@@ -491,6 +491,22 @@ def read_manifest(root: Path | str) -> dict[str, Any]:
     return data
 
 
+#: Lock file beside the manifest, held while a split is added to it.
+MANIFEST_LOCK = "manifest.lock"
+
+
+@contextlib.contextmanager
+def _manifest_lock(out: Path) -> Iterator[None]:
+    import fcntl
+
+    with open(out / MANIFEST_LOCK, "a+b") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def generate(
     out: Path | str,
     preset: Preset,
@@ -578,14 +594,23 @@ def generate(
                 log.info("split %s already complete, skipping", name)
                 continue
             info = _write_split(out / name, renderer, preset, name, seed, lay, progress)
-            manifest["splits"][name] = {
+            entry = {
                 "trials": info["trials"],
                 "frames": info["frames"],
                 "hash": info["hash"],
                 "bytes": info["bytes"],
                 "seconds": info["seconds"],
             }
-            write_json_atomic(out / MANIFEST, manifest)
+            # Other processes may be rendering other splits into the same folder (the
+            # experiment's units, on Ray): merge into the manifest as it is now, under a
+            # lock, so that no one's split is dropped from it.
+            with _manifest_lock(out):
+                current = read_manifest(out) if (out / MANIFEST).is_file() else manifest
+                if current.get("config") != config:
+                    raise UserError(f"the dataset in {out} was replaced while rendering {name}")
+                current["splits"][name] = entry
+                write_json_atomic(out / MANIFEST, current)
+            manifest = current
     finally:
         renderer.close()
     return manifest

@@ -196,6 +196,30 @@ def test_interrupted_split_never_looks_complete(tmp_path: Path) -> None:
     assert m2["splits"]["clean"]["hash"] == ref["splits"]["clean"]["hash"]
 
 
+def test_processes_adding_splits_to_one_folder_keep_each_others_splits(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two renderers of different splits into one folder (an experiment's units on a
+    cluster): the one that finishes last must not drop the other's split from the
+    manifest. Here the second one runs and finishes while the first renders."""
+    import sim.dataset as dataset_mod
+
+    root = tmp_path / "ds"
+    generate(root, MICRO, seed=2, splits=[], progress=False)  # the manifest, no splits yet
+    write_split = dataset_mod._write_split
+
+    def interleaved(final: Path, *args: object, **kwargs: object) -> object:
+        if final.name == "val":
+            generate(root, MICRO, seed=2, splits=["grtj_val"], progress=False)
+        return write_split(final, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(dataset_mod, "_write_split", interleaved)
+    m = generate(root, MICRO, seed=2, splits=["val"], progress=False)
+    assert set(m["splits"]) == {"val", "grtj_val"}
+    assert set(read_manifest(root)["splits"]) == {"val", "grtj_val"}
+    assert load_split(root, "grtj_val").labels["target"].size > 0
+
+
 def test_jpeg_storage_round_trip(tmp_path: Path) -> None:
     jp = dataclasses.replace(MICRO, storage="jpeg", size=32, fps=15.0, shard_frames=25)
     generate(tmp_path, jp, seed=0, splits=["grtj_val"], progress=False)
