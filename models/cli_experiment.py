@@ -32,13 +32,18 @@ def register(subparsers: Any) -> None:
             "  grasp experiment --preset quick --out runs/quick3 --seeds 0,1,2   # mean ± sd\n"
             "  grasp experiment --preset paper --out runs/paper \\\n"
             "      --backbone models/checkpoints/backbone.pt\n"
+            "  grasp experiment --preset quick --out runs/q3 --seeds 0,1,2 --ray auto\n"
+            "  grasp experiment --sweep sweep.toml --out runs/sweep --ray HOST:6379\n\n"
+            "--ray runs every unit (dataset split, features of a split, training run,\n"
+            "calibration, evaluation) as a task on a Ray cluster (docs/cluster.md); the\n"
+            "results are the same as without it.\n"
         ),
     )
     p.add_argument(
         "--preset",
         choices=sorted(EXPERIMENT_PRESETS),
-        default="quick",
-        help="size of the run: tiny (smoke, <2 min), quick (<20 min), paper",
+        default=None,
+        help="size of the run: tiny (smoke, <2 min), quick (<20 min, the default), paper",
     )
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, training and MC masks")
@@ -67,13 +72,38 @@ def register(subparsers: Any) -> None:
         default=1,
         help="processes rendering the dataset (same data for any number)",
     )
+    p.add_argument(
+        "--sweep",
+        type=Path,
+        default=None,
+        help="run a sweep file (TOML: preset, seeds, backbones, models, calibrators; "
+        "see docs/cluster.md) into OUT instead of one experiment",
+    )
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run the units on Ray: 'auto' (the cluster `ray start` runs here), 'local' "
+        "(a private instance for this command) or a cluster address HOST:PORT; needs "
+        "pip install 'grasp-console[cluster]'",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    from models.executor import make_executor
     from models.experiment import EXPERIMENT_PRESETS, run_experiment
     from models.report import check_claims
+
+    if args.sweep is not None:
+        given = [f for f in ("preset", "seeds", "backbone", "dataset") if getattr(args, f)]
+        if given or args.seed != 0:
+            raise UserError(
+                "--sweep takes the preset, seeds and backbones from the sweep file; leave out "
+                + ", ".join(f"--{f}" for f in given or ["seed"])
+            )
+    preset = args.preset or "quick"
 
     if args.backbone not in (None, "random") and not Path(args.backbone).is_file():
         raise UserError(
@@ -86,10 +116,18 @@ def _run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise UserError(f"--out {out} exists and is not a folder")
     command = "grasp " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else ""
+    if args.sweep is not None:
+        return _run_sweep(args, out, command)
+    seeds = None
     if args.seeds is not None:
-        return _run_seeds(args, out, command)
+        from models.seeds import parse_seeds
+
+        seeds = parse_seeds(args.seeds)
+    executor = make_executor(args.ray)
+    if seeds is not None:
+        return _run_seeds(args, EXPERIMENT_PRESETS[preset], seeds, out, command, executor)
     metrics = run_experiment(
-        EXPERIMENT_PRESETS[args.preset],
+        EXPERIMENT_PRESETS[preset],
         out,
         seed=args.seed,
         backbone=args.backbone,
@@ -97,6 +135,7 @@ def _run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         command=command,
         workers=args.workers,
+        executor=executor,
     )
     acc = metrics.get("accuracy", {})
     for ds, per in acc.items():
@@ -111,35 +150,63 @@ def _run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_seeds(args: argparse.Namespace, out: Path, command: str) -> int:
-    from models.experiment import EXPERIMENT_PRESETS, run_experiment
-    from models.seeds import parse_seeds, summarize_seeds
+def _run_seeds(
+    args: argparse.Namespace,
+    preset: Any,
+    seeds: list[int],
+    out: Path,
+    command: str,
+    executor: Any,
+) -> int:
+    from models.experiment import run_seeds
 
-    seeds = parse_seeds(args.seeds)
-    dataset = args.dataset if args.dataset is not None else out / "dataset"
-    per_seed = {}
-    for s in seeds:
-        per_seed[s] = run_experiment(
-            EXPERIMENT_PRESETS[args.preset],
-            out / f"seed-{s}",
-            seed=s,
-            data_seed=seeds[0],
-            backbone=args.backbone,
-            dataset=dataset,
-            progress=not args.no_progress,
-            command=command,
-            workers=args.workers,
-        )
-    summary = summarize_seeds(out, per_seed)
+    summary = run_seeds(
+        preset,
+        out,
+        seeds,
+        backbone=args.backbone,
+        dataset=args.dataset,
+        progress=not args.no_progress,
+        command=command,
+        workers=args.workers,
+        executor=executor,
+    )
+    _print_summary(summary)
+    print(f"report: {out / 'report.html'}")
+    return 0
+
+
+def _print_summary(summary: dict[str, Any], indent: str = "") -> None:
     for ds, per in summary["mean"].get("accuracy", {}).items():
         sd = summary["sd"]["accuracy"][ds]
         row = "  ".join(f"{m} {100 * v:6.2f}±{100 * sd[m]:.2f}" for m, v in per.items())
-        print(f"accuracy {ds:6s} {row}")
+        print(f"{indent}accuracy {ds:6s} {row}")
     for c in summary["claims"]:
         print(
-            f"[{'PASS' if c['passed'] else 'FAIL'}] {c['name']} "
+            f"{indent}[{'PASS' if c['passed'] else 'FAIL'}] {c['name']} "
             f"(held in {c['seeds_held']}/{c['seeds']} seeds; margin "
             f"{c['margin_mean']:+.4f} ± {c['margin_sd']:.4f})"
         )
-    print(f"report: {out / 'report.html'}")
+
+
+def _run_sweep(args: argparse.Namespace, out: Path, command: str) -> int:
+    import json
+
+    from models.executor import make_executor
+    from models.sweep import load_sweep, run_sweep
+
+    sweep = load_sweep(args.sweep)  # a bad file fails before any cluster is joined
+    doc = run_sweep(
+        sweep,
+        out,
+        executor=make_executor(args.ray),
+        progress=not args.no_progress,
+        command=command,
+        workers=args.workers,
+    )
+    for cell in doc["cells"]:
+        print(f"{cell['backbone']} / {cell['calibrator']}: {out / cell['metrics']}")
+        summary = json.loads((out / cell["metrics"]).read_text())
+        _print_summary(summary, indent="  ")
+    print(f"sweep: {out / 'sweep.json'}")
     return 0
