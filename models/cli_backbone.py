@@ -337,18 +337,38 @@ def _bench_backbone(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_experiment(args: argparse.Namespace) -> int:
+    from models.bench_experiment import bench_experiment, format_experiment
+    from models.seeds import parse_seeds
+
+    seeds = tuple(parse_seeds(args.seeds))
+    res = bench_experiment(
+        preset=args.preset,
+        seeds=seeds,
+        repeats=args.repeats,
+        ray_address=args.ray,
+        cpus=args.cpus,
+        workdir=args.workdir,
+        progress=not args.json,
+    )
+    print(json.dumps(res, indent=2) if args.json else format_experiment(res))
+    return 0
+
+
 def _register_bench(sub: Any) -> None:
     fmt = HelpFormatter
     p = sub.add_parser(
         "bench",
-        help="latency benchmarks of the recognition path",
+        help="benchmarks: recognition latency, experiment wall time",
         formatter_class=fmt,
         description=(
-            "Per-frame latency benchmarks (p50/p95 per stage).\n\n"
+            "Per-frame latency benchmarks (p50/p95 per stage), and the wall time of an\n"
+            "experiment in this process vs on Ray.\n\n"
             "examples:\n"
             "  grasp bench recognizer\n"
             "  grasp bench recognizer --model bgru --size 160 --json\n"
             "  grasp bench backbone --sizes 224,160,128,96\n"
+            "  grasp bench experiment --preset tiny --seeds 0,1\n"
         ),
     )
     bsub = p.add_subparsers(dest="bench_command", metavar="WHAT", required=True)
@@ -399,6 +419,32 @@ def _register_bench(sub: Any) -> None:
     b.add_argument("--threads", type=positive_int, default=None, help="threads")
     b.add_argument("--json", action="store_true", help="print JSON")
     b.set_defaults(func=_bench_backbone)
+    e = bsub.add_parser(
+        "experiment",
+        help="grasp experiment in this process vs as Ray tasks (wall time)",
+        formatter_class=fmt,
+        description=(
+            "Run the same experiment (random backbone weights) from nothing, alternately in\n"
+            "this process and as Ray tasks, REPEATS times each; print the wall times, the\n"
+            "speed-up and whether the metrics are the same. Needs the cluster extra\n"
+            "(pip install 'grasp-console[cluster]'). Without --ray a private Ray instance\n"
+            "on 127.0.0.1 with --cpus CPUs is started first (its start-up is not timed).\n\n"
+            "examples:\n"
+            "  grasp bench experiment\n"
+            "  grasp bench experiment --preset tiny --seeds 0,1,2 --repeats 3 --json\n"
+            "  grasp bench experiment --ray auto   # the cluster `ray start` runs here\n"
+        ),
+    )
+    e.add_argument(
+        "--preset", default="tiny", choices=("tiny", "quick", "paper"), help="experiment size"
+    )
+    e.add_argument("--seeds", default="0,1", help="seeds run together (e.g. 0,1)")
+    e.add_argument("--repeats", type=positive_int, default=2, help="runs of each kind")
+    e.add_argument("--ray", default=None, metavar="ADDRESS", help="join this cluster instead")
+    e.add_argument("--cpus", type=positive_int, default=None, help="CPUs of the private instance")
+    e.add_argument("--workdir", type=Path, default=None, help="folder for the runs (temporary)")
+    e.add_argument("--json", action="store_true", help="print JSON")
+    e.set_defaults(func=_bench_experiment)
 
 
 def register(subparsers: Any) -> None:

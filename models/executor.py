@@ -130,11 +130,18 @@ class RayExecutor:
 
         ray = self._ray
         check_order(units)
+        # A unit that asks for more CPUs than any machine has would wait forever.
+        node_cpus = max(
+            (float(n["Resources"].get("CPU", 0)) for n in ray.nodes() if n.get("Alive")),
+            default=0.0,
+        )
+        if node_cpus <= 0:
+            raise UserError("the Ray cluster has no machine with CPUs; start a worker on one")
         task = ray.remote(_call)
         refs: dict[str, Any] = {}
         for u in units:
             refs[u.key] = task.options(
-                num_cpus=u.cpus,
+                num_cpus=min(u.cpus, node_cpus),
                 max_retries=self.max_retries,
                 retry_exceptions=False,  # a unit's own error is not fixed by re-running it
                 name=u.key[-100:],

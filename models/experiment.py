@@ -212,7 +212,9 @@ def plan_experiment(
             rendered[split] = key
             after = (key,)
         key = f"features:{root / 'features' / ref.id / split}"
-        units.append(Unit(key, extract_split, (root, split, ref, progress), after=after))
+        units.append(
+            Unit(key, extract_split, (root, split, ref, progress), cpus=ref.threads, after=after)
+        )
         features[split] = key
     specs: list[RunSpec] = []
     for regime in REGIMES:

@@ -168,6 +168,9 @@ class BackboneRef:
     id: str
     feature_dim: int
     size: int  # the input size in effect
+    # Intra-op threads of every extraction (the CPUs a features unit declares): the same
+    # on every machine, so that no machine runs more threads than it was given.
+    threads: int
 
     @classmethod
     def of(cls, bb: Any, path: Path | None, input_size: int | None, runtime: str) -> BackboneRef:
@@ -178,6 +181,7 @@ class BackboneRef:
             id=str(bb.id),
             feature_dim=int(bb.feature_dim),
             size=int(bb.input_size),
+            threads=int(bb.threads),
         )
 
     def load(self) -> Any:
@@ -187,6 +191,7 @@ class BackboneRef:
             Path(self.path) if self.path else None,
             input_size=self.input_size,
             runtime=self.runtime,
+            threads=self.threads,
         )
         if bb.id != self.id:
             raise RuntimeError(
