@@ -43,7 +43,7 @@ def register(subparsers: Any) -> None:
         "--preset",
         choices=sorted(EXPERIMENT_PRESETS),
         default=None,
-        help="size of the run: tiny (smoke, <2 min), quick (<20 min, the default), paper",
+        help="size of the run: tiny (smoke, <2 min), quick (<20 min; used when not given), paper",
     )
     p.add_argument("--out", required=True, type=Path, help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, help="seed of data, training and MC masks")

@@ -84,7 +84,7 @@ class ExperimentPlan:
     started: float = field(default_factory=time.perf_counter)
 
 
-def _display_path(path: str | None) -> str | None:
+def display_path(path: str | None) -> str | None:
     """``path`` relative to the working folder when it lies below it (reports are shared;
     the machine's own folders are not theirs to show)."""
     if not path:
@@ -242,7 +242,7 @@ def plan_experiment(
         data_seed=data_seed,
         data_root=data_root,
         backbone=ref,
-        backbone_label=_display_path(bb.describe().get("source")) or "default",
+        backbone_label=display_path(bb.describe().get("source")) or "default",
         command=command,
         notes=notes,
         specs=specs,

@@ -37,6 +37,7 @@ from models.executor import Executor, LocalExecutor
 from models.experiment import (
     CALIBRATORS,
     EXPERIMENT_PRESETS,
+    display_path,
     finish_experiment,
     merge_units,
     plan_experiment,
@@ -64,7 +65,10 @@ class Sweep:
         return {
             "preset": self.preset,
             "seeds": list(self.seeds),
-            "backbones": list(self.backbones),
+            # checkpoint files as reports name them (not by the machine's absolute path)
+            "backbones": [
+                b if b in ("default", "random") else display_path(b) for b in self.backbones
+            ],
             "models": list(self.models),
             "calibrators": list(self.calibrators),
             "data_seed": self.data_seed if self.data_seed is not None else self.seeds[0],

@@ -133,3 +133,24 @@ def test_cli_refuses_bad_sweep_use(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["experiment", "--sweep", str(f), "--out", str(out)]) == 2
     assert "backbones is missing" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_sweep_refuses_a_folder_of_something_else(tmp_path: Path) -> None:
+    import json
+
+    from models.sweep import run_sweep
+
+    sweep = parse_sweep({"preset": "tiny", "seeds": [0], "backbones": ["random"]})
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(UserError, match="holds no sweep"):
+        run_sweep(sweep, foreign, progress=False)
+    assert [p.name for p in foreign.iterdir()] == ["notes.txt"]
+    other = tmp_path / "other"
+    other.mkdir()
+    index = {"sweep": {**sweep.to_dict(), "seeds": [1]}, "cells": []}
+    (other / "sweep.json").write_text(json.dumps(index))
+    with pytest.raises(UserError, match="another sweep"):
+        run_sweep(sweep, other, progress=False)
+    assert json.loads((other / "sweep.json").read_text()) == index
