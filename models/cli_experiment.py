@@ -13,7 +13,7 @@ from core.errors import UserError
 
 def register(subparsers: Any) -> None:
     from core.cliargs import HelpFormatter
-    from models.experiment import EXPERIMENT_PRESETS
+    from models.experiment_units import EXPERIMENT_PRESETS
 
     p = subparsers.add_parser(
         "experiment",

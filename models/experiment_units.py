@@ -28,12 +28,14 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from models.evaluation import FrameResults
 from models.report import BAYESIAN_MODELS, MODELS
+
+if TYPE_CHECKING:  # the metrics (and matplotlib) load only when results are read
+    from models.evaluation import FrameResults
 
 __all__ = [
     "EXPERIMENT_PRESETS",
@@ -261,6 +263,8 @@ def save_results(path: Path, fr: FrameResults) -> None:
 
 
 def load_results(path: Path) -> FrameResults | None:
+    from models.evaluation import FrameResults
+
     if not path.is_file():
         return None
     try:
@@ -447,6 +451,7 @@ def evaluate_run(spec: RunSpec) -> float:
     post-hoc baselines fitted on the validation split; returns the seconds."""
     from models.calibration import FastCalibrator, fit_calibrator
     from models.checkpoint import load_run
+    from models.evaluation import FrameResults
     from models.posthoc import IsotonicCalibration, TemperatureScaling, logits_from_probs
     from models.recognizer import BayesianRecognizer
 
