@@ -59,12 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
     commands.add_group(
         "bench",
         dest="bench_command",
-        help="benchmarks: recognition latency, the console, load, autonomy, keys",
+        help="benchmarks: recognition latency, the console, load, autonomy, keys, experiments",
         description=(
-            "Benchmarks (p50/p95 per stage or per event).\n\n"
+            "Benchmarks (p50/p95 per stage or per event; wall time of an experiment in this\n"
+            "process vs on Ray).\n\n"
             "examples:\n"
             "  grasp bench recognizer --model bgru --size 160 --json\n"
             "  grasp bench console --seconds 10\n"
+            "  grasp bench experiment --preset tiny --seeds 0,1\n"
         ),
     )
     for name in REGISTRARS:

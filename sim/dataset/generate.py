@@ -9,7 +9,7 @@ import logging
 import platform
 import shutil
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +43,22 @@ def _versions() -> dict[str, str]:
         "opencv": str(cv2.__version__),
         "python": platform.python_version(),
     }
+
+
+#: Lock file beside the manifest, held while a split is added to it.
+MANIFEST_LOCK = "manifest.lock"
+
+
+@contextlib.contextmanager
+def _manifest_lock(out: Path) -> Iterator[None]:
+    import fcntl
+
+    with open(out / MANIFEST_LOCK, "a+b") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
 def generate(
@@ -132,14 +148,23 @@ def generate(
                 log.info("split %s already complete, skipping", name)
                 continue
             info = _write_split(out / name, renderer, preset, name, seed, lay, progress)
-            manifest["splits"][name] = {
+            entry = {
                 "trials": info["trials"],
                 "frames": info["frames"],
                 "hash": info["hash"],
                 "bytes": info["bytes"],
                 "seconds": info["seconds"],
             }
-            write_json_atomic(out / MANIFEST, manifest)
+            # Other processes may be rendering other splits into the same folder (the
+            # experiment's units, on Ray): merge into the manifest as it is now, under a
+            # lock, so that no one's split is dropped from it.
+            with _manifest_lock(out):
+                current = read_manifest(out) if (out / MANIFEST).is_file() else manifest
+                if current.get("config") != config:
+                    raise UserError(f"the dataset in {out} was replaced while rendering {name}")
+                current["splits"][name] = entry
+                write_json_atomic(out / MANIFEST, current)
+            manifest = current
     finally:
         renderer.close()
     return manifest
