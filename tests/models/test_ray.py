@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,9 @@ TINY = EXPERIMENT_PRESETS["tiny"]
 
 @pytest.fixture(scope="module")
 def ray_instance() -> Iterator[None]:
+    # ray.init installs its own SIGTERM/SIGINT handlers in this process; give the later
+    # tests (which check the console's own signal handling) the handlers back.
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
     ray.init(
         num_cpus=2,
         include_dashboard=False,
@@ -44,6 +48,8 @@ def ray_instance() -> Iterator[None]:
         yield
     finally:
         ray.shutdown()
+        for s, h in handlers.items():
+            signal.signal(s, h)
 
 
 @pytest.fixture(scope="module")
