@@ -202,7 +202,10 @@ def test_processes_adding_splits_to_one_folder_keep_each_others_splits(
     """Two renderers of different splits into one folder (an experiment's units on a
     cluster): the one that finishes last must not drop the other's split from the
     manifest. Here the second one runs and finishes while the first renders."""
-    import sim.dataset.generate as dataset_mod
+    import importlib
+
+    # the module (sim.dataset.generate is also the name of its function)
+    dataset_mod = importlib.import_module("sim.dataset.generate")
 
     root = tmp_path / "ds"
     generate(root, MICRO, seed=2, splits=[], progress=False)  # the manifest, no splits yet
