@@ -95,7 +95,8 @@ def encode_frame(rgb: Any, fmt: str, quality: int) -> bytes:
 class McapWriter:
     """Writes one recording; see the module docstring. ``metadata`` goes into the file's
     ``grasp`` metadata record; ``scene`` (a ``SceneUpdate``) is written at the start and
-    every 2 s; ``settings_of`` is read on each tick and written when it changed."""
+    every 2 s; ``settings_of`` is read with each tick (on the caller's thread) and written
+    when it changed."""
 
     def __init__(
         self,
@@ -153,7 +154,10 @@ class McapWriter:
             return False
 
     def tick(self, snap: Snapshot, pose: Any = None) -> bool:
-        return self.put(("tick", snap, pose))
+        # The settings as they are at this tick (read here, on the caller's thread: the
+        # writer thread may reach this tick after a later settings change).
+        settings = self.settings_of() if self.settings_of is not None else None
+        return self.put(("tick", snap, pose, settings))
 
     def event(self, topic: str, payload: dict[str, Any], *, log_ns: int | None = None) -> bool:
         return self.put(("event", topic, payload, time.time_ns() if log_ns is None else log_ns))
@@ -267,7 +271,7 @@ class McapWriter:
             if item:
                 try:
                     if item[0] == "tick":
-                        self._write_tick(item[1], item[2])
+                        self._write_tick(item[1], item[2], item[3])
                     else:
                         _, topic, payload, ns = item
                         self._log_json(topic, payload, ns)
@@ -309,7 +313,7 @@ class McapWriter:
                 if self.on_flush is not None:
                     self.on_flush(self.stats)
 
-    def _write_tick(self, snap: Snapshot, pose: Any) -> None:
+    def _write_tick(self, snap: Snapshot, pose: Any, settings: Any = None) -> None:
         tick = snap.tick
         ns = self.wall_ns(float(tick.t))
         idx = int(tick.index)
@@ -317,8 +321,8 @@ class McapWriter:
             self.stats.tick_gaps += idx - self._last_tick - 1
         self._last_tick = idx
         self.stats.ticks += 1
-        if self.settings_of is not None:
-            s = self.settings_of()
+        if settings is not None:
+            s = settings
             cur = s.model_dump() if hasattr(s, "model_dump") else dict(s)
             if cur != self._last_settings:
                 self._last_settings = cur
