@@ -7,7 +7,8 @@ tests. The routes depend on this module, never on ``server.app``.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import logging
+from collections.abc import Callable, Iterable, Sequence
 from typing import Any, Protocol
 
 from server.protocol import (
@@ -22,6 +23,8 @@ from server.protocol import (
     ViewPreset,
 )
 from server.telemetry import Snapshot, TelemetryHub
+
+log = logging.getLogger(__name__)
 
 
 class ConsoleBackend(Protocol):
@@ -75,3 +78,37 @@ def hello_message(
             for name, (pos, at) in getattr(v, "camera_presets", {}).items()
         ],
     )
+
+
+class Listeners:
+    """The in-process observers of a backend (the study recorder, the MCAP recording).
+
+    ``tick_listeners`` are called with each published snapshot (on the thread that
+    publishes it), ``control_listeners`` with each operator message and
+    ``input_listeners`` with the message and the connection it came from. They must not
+    block; one that raises is logged and the others still run.
+    """
+
+    def __init__(self) -> None:
+        self.tick_listeners: list[Callable[[Snapshot], None]] = []
+        self.control_listeners: list[Callable[[AnyControl], None]] = []
+        self.input_listeners: list[Callable[[AnyControl, str | None], None]] = []
+
+    def notify_tick(self, snap: Snapshot) -> None:
+        for listener in self.tick_listeners:
+            try:
+                listener(snap)
+            except Exception:
+                log.exception("tick listener %r failed", listener)
+
+    def notify_control(self, msg: AnyControl, source: str | None) -> None:
+        for listener in self.control_listeners:
+            try:
+                listener(msg)
+            except Exception:
+                log.exception("control listener %r failed", listener)
+        for in_listener in self.input_listeners:
+            try:
+                in_listener(msg, source)
+            except Exception:
+                log.exception("input listener %r failed", in_listener)

@@ -20,7 +20,7 @@ from typing import Any
 from core.errors import UserError
 from hardware.base import Camera, ServoBus
 from models.estimate import Recognizer
-from server.backend import hello_message
+from server.backend import Listeners, hello_message
 from server.control.director import ReachArm, ReachDirector, TrajectoryFactory, human_reach
 from server.control.loop import ControlLoop, Tick
 from server.control.rates import LoopRates, RateLimits
@@ -57,7 +57,7 @@ VISER_PATH = "/viser/"
 # --------------------------------------------------------------------------- the console
 
 
-class Console:
+class Console(Listeners):
     """Implements ``server.backend.ConsoleBackend`` over a real :class:`ControlLoop`."""
 
     def __init__(
@@ -135,12 +135,9 @@ class Console:
                 min_camera_hz=config.health_min_camera_hz,
             )
         )
-        # In-process observers (the study recorder): called on the loop thread after
-        # each tick / on the server thread for each control message; must not block.
-        self.tick_listeners: list[Callable[[Snapshot], None]] = []
-        self.control_listeners: list[Callable[[AnyControl], None]] = []
-        # The recording (server/recording/): each control message with its connection.
-        self.input_listeners: list[Callable[[AnyControl, str | None], None]] = []
+        # In-process observers: tick listeners run on the loop thread after each tick,
+        # control and input listeners on the server thread for each control message.
+        Listeners.__init__(self)
         self._estop = False  # set by an estop control message, cleared by rearm
         self.viser_url: str | None = None  # what clients load: VISER_PATH when running
         self.viser_port: int | None = None  # no separate port is exposed to clients
@@ -169,11 +166,7 @@ class Console:
             reach=reach,
         )
         self._hub.publish(snap)
-        for listener in self.tick_listeners:
-            try:
-                listener(snap)
-            except Exception:
-                log.exception("tick listener %r failed", listener)
+        self.notify_tick(snap)
 
     # -- lifecycle ---------------------------------------------------------------------
     def add_view(self, view: Any) -> None:
@@ -263,16 +256,7 @@ class Console:
         connection); ``None`` with ``release_all`` releases the keys of every one. ``at``:
         when the message arrived (monotonic clock), if earlier than now."""
         err: str | None = None
-        for listener in self.control_listeners:
-            try:
-                listener(msg)
-            except Exception:
-                log.exception("control listener %r failed", listener)
-        for in_listener in self.input_listeners:  # recording hook
-            try:
-                in_listener(msg, source)
-            except Exception:
-                log.exception("input listener %r failed", in_listener)
+        self.notify_control(msg, source)
         if isinstance(msg, KeyDown) and self._estop:
             err = "emergency stop is on: re-arm before moving the arm"
         elif isinstance(msg, KeyDown | KeyUp):

@@ -42,12 +42,11 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
 
 from core.errors import UserError
-from server.backend import hello_message
+from server.backend import Listeners, hello_message
 from server.protocol import (
     PROTOCOL_VERSION,
     AnyControl,
@@ -224,7 +223,7 @@ def _loop_main(
 # --------------------------------------------------------------------------- web process
 
 
-class LoopProcess:
+class LoopProcess(Listeners):
     """The app's backend (``server.backend.ConsoleBackend``) over a loop in another process."""
 
     def __init__(self, config: ConsoleConfig, *, require_model: bool = True) -> None:
@@ -262,10 +261,7 @@ class LoopProcess:
         self._dead: str | None = None
         self._stopping = False
         self._started_at = time.monotonic()
-        self.tick_listeners: list[Callable[[Snapshot], None]] = []
-        self.control_listeners: list[Callable[[AnyControl], None]] = []
-        # The recording (server/recording/): each control message with its connection.
-        self.input_listeners: list[Callable[[AnyControl, str | None], None]] = []
+        Listeners.__init__(self)  # in-process observers (server.backend.Listeners)
         self.viser_url: str | None = None
         self.viser_port: int | None = None
         self.viser_upstream: str | None = None
@@ -358,11 +354,7 @@ class LoopProcess:
                         for src, keys in released.items():
                             self._released.setdefault(src, set()).update(keys)
                 self._hub.publish(snap)
-                for listener in self.tick_listeners:
-                    try:
-                        listener(snap)
-                    except Exception:
-                        log.exception("tick listener %r failed", listener)
+                self.notify_tick(snap)
             elif kind == "settings":
                 _, req, got, err = msg
                 entry = self._pending.pop(req, None)
@@ -415,16 +407,7 @@ class LoopProcess:
             return self._settings
 
     def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
-        for listener in self.control_listeners:
-            try:
-                listener(msg)
-            except Exception:
-                log.exception("control listener %r failed", listener)
-        for in_listener in self.input_listeners:  # recording hook
-            try:
-                in_listener(msg, source)
-            except Exception:
-                log.exception("input listener %r failed", in_listener)
+        self.notify_control(msg, source)
         err: str | None = None
         if isinstance(msg, SelectTarget | ScriptedRun | StopRun):
             from server.control.director import demo_request_error

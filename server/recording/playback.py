@@ -22,6 +22,7 @@ from core.errors import UserError
 from core.frame import Frame
 from hardware.base import ArmState, ServoCommand
 from models.estimate import Estimate
+from server.backend import Listeners
 from server.protocol import (
     PROTOCOL_VERSION,
     AnyControl,
@@ -144,7 +145,7 @@ def _estimate(d: dict[str, Any]) -> Estimate:
     )
 
 
-class PlaybackBackend:
+class PlaybackBackend(Listeners):
     """See the module docstring. ``start()`` begins playing; ``done`` is set at the end."""
 
     def __init__(
@@ -179,7 +180,7 @@ class PlaybackBackend:
         self._hub: TelemetryHub[Snapshot] = snapshot_hub(
             camera_hz=camera_hz, jpeg_quality=jpeg_quality
         )
-        self.tick_listeners: list[Callable[[Snapshot], None]] = []
+        Listeners.__init__(self)  # observers see a replay as they see a live run
         self.published = 0
         self.done = threading.Event()
         self._stop = threading.Event()
@@ -226,11 +227,7 @@ class PlaybackBackend:
             snap = self._snapshot(i, now, s, frame)
             self._hub.publish(snap)
             self.published += 1
-            for listener in self.tick_listeners:
-                try:
-                    listener(snap)
-                except Exception:
-                    log.exception("tick listener %r failed", listener)
+            self.notify_tick(snap)
         self.done.set()
         log.info("replay of %s finished (%d ticks)", self.path, self.published)
 

@@ -139,6 +139,8 @@ class McapWriter:
         self._opened.wait(30)
         if self.stats.error is not None:
             raise OSError(self.stats.error)
+        if self.settings_of is not None:  # the settings at the start, before any tick
+            self.put(("settings", self.settings_of(), time.time_ns()))
 
     def wall_ns(self, mono_s: float) -> int:
         """A monotonic time (s) as wall-clock nanoseconds."""
@@ -272,6 +274,8 @@ class McapWriter:
                 try:
                     if item[0] == "tick":
                         self._write_tick(item[1], item[2], item[3])
+                    elif item[0] == "settings":
+                        self._write_settings(item[1], item[2])
                     else:
                         _, topic, payload, ns = item
                         self._log_json(topic, payload, ns)
@@ -313,6 +317,13 @@ class McapWriter:
                 if self.on_flush is not None:
                     self.on_flush(self.stats)
 
+    def _write_settings(self, settings: Any, ns: int) -> None:
+        """``/settings`` when they differ from the last ones written."""
+        cur = settings.model_dump() if hasattr(settings, "model_dump") else dict(settings)
+        if cur != self._last_settings:
+            self._last_settings = cur
+            self._log_json("/settings", cur, ns)
+
     def _write_tick(self, snap: Snapshot, pose: Any, settings: Any = None) -> None:
         tick = snap.tick
         ns = self.wall_ns(float(tick.t))
@@ -322,11 +333,7 @@ class McapWriter:
         self._last_tick = idx
         self.stats.ticks += 1
         if settings is not None:
-            s = settings
-            cur = s.model_dump() if hasattr(s, "model_dump") else dict(s)
-            if cur != self._last_settings:
-                self._last_settings = cur
-                self._log_json("/settings", cur, ns)
+            self._write_settings(settings, ns)
         frame = tick.frame
         if frame is not None:
             key = (frame.source, int(frame.index), float(frame.t))
