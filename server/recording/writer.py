@@ -159,7 +159,7 @@ class McapWriter:
         # The settings as they are at this tick (read here, on the caller's thread: the
         # writer thread may reach this tick after a later settings change).
         settings = self.settings_of() if self.settings_of is not None else None
-        return self.put(("tick", snap, pose, settings))
+        return self.put(("tick", snap, pose, settings, time.time_ns()))
 
     def event(self, topic: str, payload: dict[str, Any], *, log_ns: int | None = None) -> bool:
         return self.put(("event", topic, payload, time.time_ns() if log_ns is None else log_ns))
@@ -249,6 +249,7 @@ class McapWriter:
         self._last_autonomy: dict[str, Any] | None = None
         self._last_reach: dict[str, Any] | None = None
         self._last_settings: dict[str, Any] | None = None
+        self._settings_ns = 0  # log time of the last /settings (they never go back)
         self._next_scene = 0.0
         self._next_status = time.monotonic() + 1.0
 
@@ -273,7 +274,7 @@ class McapWriter:
             if item:
                 try:
                     if item[0] == "tick":
-                        self._write_tick(item[1], item[2], item[3])
+                        self._write_tick(item[1], item[2], item[3], item[4])
                     elif item[0] == "settings":
                         self._write_settings(item[1], item[2])
                     else:
@@ -318,13 +319,17 @@ class McapWriter:
                     self.on_flush(self.stats)
 
     def _write_settings(self, settings: Any, ns: int) -> None:
-        """``/settings`` when they differ from the last ones written."""
+        """``/settings`` when they differ from the last ones written, stamped when they
+        were read (never before the previous ``/settings``)."""
         cur = settings.model_dump() if hasattr(settings, "model_dump") else dict(settings)
         if cur != self._last_settings:
             self._last_settings = cur
-            self._log_json("/settings", cur, ns)
+            self._settings_ns = max(ns, self._settings_ns)
+            self._log_json("/settings", cur, self._settings_ns)
 
-    def _write_tick(self, snap: Snapshot, pose: Any, settings: Any = None) -> None:
+    def _write_tick(
+        self, snap: Snapshot, pose: Any, settings: Any = None, read_ns: int = 0
+    ) -> None:
         tick = snap.tick
         ns = self.wall_ns(float(tick.t))
         idx = int(tick.index)
@@ -333,7 +338,7 @@ class McapWriter:
         self._last_tick = idx
         self.stats.ticks += 1
         if settings is not None:
-            self._write_settings(settings, ns)
+            self._write_settings(settings, read_ns or ns)
         frame = tick.frame
         if frame is not None:
             key = (frame.source, int(frame.index), float(frame.t))
