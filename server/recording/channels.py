@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from models.estimate import Estimate
 from server.telemetry import Snapshot
 
 #: Log times are wall-clock nanoseconds (what Foxglove shows); the console's ticks carry
@@ -235,6 +236,29 @@ def estimate_message(snap: Snapshot) -> dict[str, Any] | None:
         "p_calibrated": finite(est.p_calibrated),
         "latency_ms": {k: float(v) for k, v in est.latency_ms.items()},
     }
+
+
+def estimate_from_message(d: dict[str, Any]) -> Estimate:
+    """The ``Estimate`` an ``/estimate`` message records (the inverse of
+    :func:`estimate_message`; missing uncertainties are NaN)."""
+
+    def f(x: Any) -> float:
+        return float("nan") if x is None else float(x)
+
+    return Estimate(
+        probs=tuple(float(p) for p in d["probs"]),
+        target=int(d["target"]),
+        target_name=str(d["target_name"]),
+        entropy=f(d["entropy"]),
+        mutual_info=f(d["mutual_info"]),
+        data_uncertainty=f(d["data_uncertainty"]),
+        p_calibrated=f(d["p_calibrated"]),
+        model=str(d["model"]),
+        frame_index=int(d.get("frame_id") or 0),
+        latency_ms=dict(d.get("latency_ms") or {}),
+        trial=int(d.get("trial", 0)),
+        trial_step=int(d.get("trial_step", 0)),
+    )
 
 
 def arm_message(snap: Snapshot) -> dict[str, Any]:

@@ -34,6 +34,7 @@ from server.protocol import (
     SettingsUpdate,
     TargetInfo,
 )
+from server.recording.channels import estimate_from_message
 from server.recording.reader import messages, read_records
 from server.recording.replay import decode_image
 from server.telemetry import NO_REACH, Snapshot, TelemetryHub, snapshot_hub
@@ -123,26 +124,6 @@ def _steps(path: Path) -> list[_Step]:
             )
         )
     return steps
-
-
-def _estimate(d: dict[str, Any]) -> Estimate:
-    def f(x: Any) -> float:
-        return float("nan") if x is None else float(x)
-
-    return Estimate(
-        probs=tuple(float(p) for p in d["probs"]),
-        target=int(d["target"]),
-        target_name=str(d["target_name"]),
-        entropy=f(d["entropy"]),
-        mutual_info=f(d["mutual_info"]),
-        data_uncertainty=f(d["data_uncertainty"]),
-        p_calibrated=f(d["p_calibrated"]),
-        model=str(d["model"]),
-        frame_index=int(d.get("frame_id") or 0),
-        latency_ms=dict(d.get("latency_ms") or {}),
-        trial=int(d.get("trial", 0)),
-        trial_step=int(d.get("trial_step", 0)),
-    )
 
 
 class PlaybackBackend(Listeners):
@@ -240,7 +221,7 @@ class PlaybackBackend(Listeners):
             index=i,
             t=now,
             frame=frame,
-            estimate=None if s.estimate is None else _estimate(s.estimate),
+            estimate=None if s.estimate is None else estimate_from_message(s.estimate),
             command=ServoCommand(
                 wrist_deg=float(a["wrist_commanded_deg"]),
                 gripper_closed=bool(a["gripper_commanded_closed"]),

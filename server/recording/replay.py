@@ -17,7 +17,6 @@ from __future__ import annotations
 import csv
 import json
 import logging
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from core.errors import UserError
 from core.frame import Frame
 from models.estimate import Estimate
 from server.control.wrist import AutonomyState, WristConfig, WristControlUnit
+from server.recording.channels import estimate_from_message
 from server.recording.reader import messages, read_records
 
 log = logging.getLogger(__name__)
@@ -102,24 +102,6 @@ def autonomy_trace(
     return out
 
 
-def _estimate_of(d: dict[str, Any]) -> Estimate:
-    return Estimate(
-        probs=tuple(float(p) for p in d["probs"]),
-        target=int(d["target"]),
-        target_name=str(d["target_name"]),
-        entropy=_nan(d["entropy"]),
-        mutual_info=_nan(d["mutual_info"]),
-        data_uncertainty=_nan(d["data_uncertainty"]),
-        p_calibrated=_nan(d["p_calibrated"]),
-        model=str(d["model"]),
-        trial=int(d.get("trial", 0)),
-    )
-
-
-def _nan(x: Any) -> float:
-    return math.nan if x is None else float(x)
-
-
 def replay(
     path: Path,
     run_dir: Path,
@@ -180,7 +162,7 @@ def replay(
             from_start = fr.estimate is not None and int(fr.estimate.get("trial_step", 0)) == 0
         rgb = decode_image(fr.image)
         est = recognizer.step(Frame(rgb=rgb, t=t, source="replay", index=fr.frame_id or i))
-        old = _estimate_of(fr.estimate) if fr.estimate is not None else None
+        old = estimate_from_message(fr.estimate) if fr.estimate is not None else None
         recorded.append((t, old))
         replayed.append((t, est))
         rows.append(
