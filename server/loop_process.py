@@ -42,6 +42,7 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -226,7 +227,15 @@ def _loop_main(
 class LoopProcess(Listeners):
     """The app's backend (``server.backend.ConsoleBackend``) over a loop in another process."""
 
-    def __init__(self, config: ConsoleConfig, *, require_model: bool = True) -> None:
+    def __init__(
+        self,
+        config: ConsoleConfig,
+        *,
+        require_model: bool = True,
+        child_main: Callable[..., None] | None = None,
+    ) -> None:
+        """``child_main`` is what the child process runs (default: the control loop; tests
+        give a module-level function that fails)."""
         self.config = config
         self._require_model = require_model
         self._ctx = mp.get_context("spawn")
@@ -234,7 +243,7 @@ class LoopProcess(Listeners):
         # Operator input on its own pipe, read by the loop thread itself at each tick.
         child_inputs, self._inputs = self._ctx.Pipe(duplex=False)
         self._proc = self._ctx.Process(
-            target=_loop_main,
+            target=_loop_main if child_main is None else child_main,
             args=(config, require_model, child, child_inputs),
             name="grasp-control-loop",
             daemon=True,
@@ -283,7 +292,14 @@ class LoopProcess(Listeners):
         if not self._conn.poll(timeout):
             self._proc.terminate()
             raise RuntimeError(f"the control-loop process did not start within {timeout} s")
-        kind, info = self._conn.recv()
+        try:
+            kind, info = self._conn.recv()
+        except EOFError:  # the child died before it could report
+            self._proc.join(10)
+            raise UserError(
+                "the control-loop process exited during start-up (exit code "
+                f"{self._proc.exitcode}) before it reported; see the log above"
+            ) from None
         if kind == "failed":
             self._proc.join(10)
             raise UserError(f"the control loop could not start: {info}")

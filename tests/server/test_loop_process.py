@@ -157,3 +157,19 @@ def test_hello_carries_the_view_presets_with_the_loop_in_its_own_process(tmp_pat
         lp.stop()
     assert [p.name for p in hello.view_presets] == ["overview", "top"]
     assert hello.view_presets[0].position == [1.0, 2.0, 3.0]
+
+
+def _die_at_start(*args: Any) -> None:
+    """Runs in the child process instead of the control loop: dies without a word."""
+    os._exit(3)
+
+
+def test_a_loop_process_that_dies_at_start_is_a_clear_error(tmp_path: Any) -> None:
+    from core.errors import UserError
+
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = LoopProcess(config, require_model=False, child_main=_die_at_start)
+    with pytest.raises(UserError, match=r"exited during start-up \(exit code 3\)"):
+        lp.start()
