@@ -14,15 +14,16 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from core.errors import UserError
 from core.frame import Frame
 from hardware.base import ArmState, ServoCommand
-from models.estimate import Estimate
 from server.backend import Listeners
+from server.control.loop import Tick
+from server.control.wrist import AutonomyState, AutonomyStatus
 from server.protocol import (
     PROTOCOL_VERSION,
     AnyControl,
@@ -40,29 +41,6 @@ from server.recording.replay import decode_image
 from server.telemetry import NO_REACH, Snapshot, TelemetryHub, snapshot_hub
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class _Autonomy:
-    state: str
-    suspended_until: float | None
-    reason: str
-    estop: bool = False
-
-
-@dataclass(frozen=True)
-class _Tick:
-    index: int
-    t: float
-    frame: Frame | None
-    estimate: Estimate | None
-    command: ServoCommand
-    arm: ArmState
-    autonomy: _Autonomy
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    overruns: int = 0
-    faults: tuple[str, ...] = ()
-    frame_age_s: float | None = None
 
 
 @dataclass
@@ -217,7 +195,7 @@ class PlaybackBackend(Listeners):
         au = s.autonomy or {"state": "blocked", "reason": "no autonomy recorded"}
         settings = s.settings or self._settings.model_dump()
         lp = s.loop or {}
-        tick = _Tick(
+        tick = Tick(
             index=i,
             t=now,
             frame=frame,
@@ -233,8 +211,8 @@ class PlaybackBackend(Listeners):
                 t=now,
                 healthy=bool(a["healthy"]),
             ),
-            autonomy=_Autonomy(
-                state=str(au["state"]),
+            autonomy=AutonomyStatus(
+                state=AutonomyState(str(au["state"])),
                 suspended_until=None,
                 reason=str(au.get("reason") or ""),
                 estop=bool(au.get("estop", False)),
@@ -242,7 +220,7 @@ class PlaybackBackend(Listeners):
             timings_ms={k: float(v) for k, v in (lp.get("timings_ms") or {}).items()},
             overruns=int(lp.get("overruns", 0)),
             faults=tuple(lp.get("faults") or ()),
-            frame_age_s=lp.get("frame_age_s"),
+            frame_age_s=float("nan") if lp.get("frame_age_s") is None else lp["frame_age_s"],
         )
         reach = Reach.model_validate(s.reach) if s.reach else NO_REACH
         return Snapshot(
