@@ -96,8 +96,9 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def register(sub: Commands) -> None:
     fmt = HelpFormatter
-    users = sub.add_parser(
+    usub = sub.add_group(
         "users",
+        dest="users_command",
         help="console accounts: add, list, disable",
         formatter_class=fmt,
         description=(
@@ -108,13 +109,6 @@ def register(sub: Commands) -> None:
             "  grasp users list\n"
         ),
     )
-    usub = users.add_subparsers(dest="users_command", metavar="WHAT")
-
-    def no_command(args: argparse.Namespace) -> int:
-        users.print_help()
-        return 2
-
-    users.set_defaults(func=no_command)
 
     p = usub.add_parser(
         "add",

@@ -7,7 +7,7 @@ import json
 import logging
 from pathlib import Path
 
-from core.cliargs import HelpFormatter, add_seed
+from core.cliargs import Commands, HelpFormatter, add_seed
 from core.errors import UserError
 
 log = logging.getLogger(__name__)
@@ -77,10 +77,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def register(sub: Commands) -> None:
     fmt = HelpFormatter
-    p = sub.add_parser(
+    rsub = sub.add_group(
         "recording",
+        dest="recording_command",
         help="inspect and repair MCAP recordings",
         formatter_class=fmt,
         description=(
@@ -90,13 +91,6 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
             "  grasp recording repair run-20261215T101500Z.mcap   # after a crash\n"
         ),
     )
-    rsub = p.add_subparsers(dest="recording_command", metavar="WHAT")
-
-    def no_cmd(args: argparse.Namespace) -> int:
-        p.print_help()
-        return 2
-
-    p.set_defaults(func=no_cmd)
     q = rsub.add_parser(
         "info",
         help="channels, message counts, duration and size of a recording",
