@@ -39,7 +39,6 @@ import itertools
 import logging
 import os
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +49,7 @@ from torch import nn
 
 from core.atomic import write_bytes_atomic
 from core.errors import UserError
+from models import onnx_export
 from models.catalog import DEFAULT_CHECKPOINT
 from models.efficientnet_lite import EfficientNetLite0
 from models.mobilenetv2 import FEATURE_DIM, PooledFeatures
@@ -61,7 +61,6 @@ RUNTIMES = ("auto", "onnx", "torch")
 # The fast paths agree with the float32 PyTorch module to within this (tested).
 FEATURE_ATOL = 1e-4
 FEATURE_RTOL = 1e-3
-ONNX_OPSET = 17
 MAX_CHUNK = 64
 
 
@@ -163,24 +162,7 @@ class _OnnxRunner:
 
 def export_onnx(net: BackboneNet, input_size: int) -> bytes:
     """The pooled-feature network as an ONNX graph (dynamic batch, fixed H = W)."""
-    import io
-
-    module = PooledFeatures(net).eval()
-    x = torch.zeros(1, 3, input_size, input_size)
-    buf = io.BytesIO()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(
-            module,
-            (x,),
-            buf,  # type: ignore[arg-type]
-            input_names=["input"],
-            output_names=["features"],
-            dynamic_axes={"input": {0: "batch"}, "features": {0: "batch"}},
-            opset_version=ONNX_OPSET,
-            dynamo=False,
-        )
-    return buf.getvalue()
+    return onnx_export.export_onnx(PooledFeatures(net), input_size)
 
 
 def _onnx_available() -> bool:
@@ -271,7 +253,11 @@ class Backbone:
         )
 
     def _onnx_graph(self) -> Path | bytes:
-        cached = cache_dir() / "onnx" / f"backbone-{self.id}-op{ONNX_OPSET}.onnx"
+        cached = (
+            cache_dir()
+            / "onnx"
+            / (f"backbone-{self.id}-op{onnx_export.ONNX_OPSET}-g{onnx_export.GRAPH_VERSION}.onnx")
+        )
         if cached.is_file():
             return cached
         t0 = time.perf_counter()
