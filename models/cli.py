@@ -320,8 +320,9 @@ def _register_predict(sub: Any) -> None:
 # --------------------------------------------------------------------------- evaluate
 def _evaluate(args: argparse.Namespace) -> int:
     from models.checkpoint import load_config
+    from models.evaluation import PROGRESS_BINS, progress_label
     from models.feature_set import load_feature_set
-    from models.metrics import accuracy, calibration_errors
+    from models.metrics import accuracy, accuracy_by_progress, calibration_errors, trial_progress
     from models.recognizer import load_recognizer
 
     config = load_config(args.run)
@@ -339,6 +340,20 @@ def _evaluate(args: argparse.Namespace) -> int:
         conf = ev.p_calibrated if config.head.bayesian else ev.confidence
         ece, mce = calibration_errors(conf[defined], correct[defined])
         evident = fs.evident if fs.evident is not None else np.ones(len(fs), bool)
+        table1 = _table1_mask(args.data, split, evident)
+        by_progress: dict[str, dict[str, float]] = {}
+        if split.startswith("grtj_"):
+            trial = np.zeros(len(fs), np.int64)
+            for k, idx in enumerate(fs.trials):
+                trial[idx] = k
+            acc_p, n_p = accuracy_by_progress(
+                ev.target, fs.targets, trial_progress(trial), defined & table1, PROGRESS_BINS
+            )
+            by_progress = {
+                progress_label(k): {"accuracy": float(acc_p[k]), "frames": int(n_p[k])}
+                for k in range(PROGRESS_BINS)
+                if n_p[k] > 0
+            }
         rows.append(
             {
                 "split": split,
@@ -346,12 +361,11 @@ def _evaluate(args: argparse.Namespace) -> int:
                 "accuracy": accuracy(ev.target, fs.targets, defined),
                 "accuracy_evident": accuracy(ev.target, fs.targets, defined & evident),
                 # Table I's frames: evident (SyTj) or arm moving toward the target (GrTj).
-                "accuracy_table1": accuracy(
-                    ev.target, fs.targets, defined & _table1_mask(args.data, split, evident)
-                ),
+                "accuracy_table1": accuracy(ev.target, fs.targets, defined & table1),
                 "ece": ece,
                 "mce": mce,
                 "mean_confidence": float(np.mean(conf)) if len(conf) else float("nan"),
+                **({"accuracy_by_progress": by_progress} if by_progress else {}),
             }
         )
     result = {"run": str(args.run), "model": config.kind, "T": T, "seed": args.seed, "splits": rows}
@@ -370,6 +384,12 @@ def _evaluate(args: argparse.Namespace) -> int:
                 f"{r['ece']:>8.3f}{r['mce']:>8.3f}"
             )
         print("acc(T.I): Table I's frames — evident (SyTj), arm moving toward the target (GrTj)")
+        for r in rows:
+            if "accuracy_by_progress" in r:
+                print(f"\n{r['split']}: acc(T.I) by trial progress (0 = first frame, 1 = last)")
+                print(f"{'progress':<10}{'frames':>8}{'acc':>8}")
+                for b, v in r["accuracy_by_progress"].items():
+                    print(f"{b:<10}{v['frames']:>8}{v['accuracy']:>8.3f}")
     return 0
 
 

@@ -43,7 +43,14 @@ from models.figures import (
     plot_sr_npc,
     plot_trial_trace,
 )
-from models.metrics import DEFAULT_N_BINS, ReliabilityBins, accuracy, reliability_bins
+from models.metrics import (
+    DEFAULT_N_BINS,
+    ReliabilityBins,
+    accuracy,
+    accuracy_by_progress,
+    reliability_bins,
+    trial_progress,
+)
 from models.report import BAYESIAN_MODELS, MODELS, SCHEMA_VERSION, decision_summary, group_summary
 
 __all__ = [
@@ -192,6 +199,7 @@ def compute_metrics(
         "confidence_by_group": {},
         "uncertainty_by_group": {},
         "uncertainty_by_artifact": {},
+        "accuracy_by_progress": {},
     }
     for ds, per_model in results.items():
         if ds not in labels_by_set:
@@ -247,6 +255,10 @@ def compute_metrics(
         metrics["confidence_by_group"][model] = conf_g
         metrics["uncertainty_by_group"][model] = unc_g
     metrics["uncertainty_by_artifact"] = uncertainty_by_artifact(results, labels_by_set)
+    if "GrTj" in results:
+        metrics["accuracy_by_progress"]["GrTj"] = progress_block(
+            results["GrTj"], labels_by_set["GrTj"]
+        )
     if extra_sensing:
         lab = labels_by_set["GrTj"]
         target = np.asarray(lab["target"], dtype=np.int64)
@@ -260,6 +272,36 @@ def compute_metrics(
             }
         metrics["extra_sensing"] = {"GrTj": block}
     return metrics
+
+
+#: Bins of trial progress for :func:`progress_block`.
+PROGRESS_BINS = 10
+
+
+def progress_label(k: int, n_bins: int = PROGRESS_BINS) -> str:
+    """The key of progress bin ``k``: ``"0.0-0.1"`` … ``"0.9-1.0"``."""
+    return f"{k / n_bins:.1f}-{(k + 1) / n_bins:.1f}"
+
+
+def progress_block(
+    per_model: Mapping[str, FrameResults], labels: Mapping[str, Any]
+) -> dict[str, Any]:
+    """Accuracy on Table I's GrTj frames by trial progress:
+    ``{"frames": {bin: n}, "accuracy": {model: {bin: acc}}}`` (bins without frames left out).
+    """
+    target = np.asarray(labels["target"], dtype=np.int64)
+    mask = accuracy_mask("GrTj", labels) & (target >= 0)
+    progress = trial_progress(np.asarray(labels["trial"]))
+    frames: dict[str, int] = {}
+    acc_by_model: dict[str, dict[str, float]] = {}
+    for model in [m for m in MODELS if m in per_model]:
+        acc, counts = accuracy_by_progress(
+            per_model[model].pred, target, progress, mask, PROGRESS_BINS
+        )
+        keep = [k for k in range(PROGRESS_BINS) if counts[k] > 0]
+        frames = {progress_label(k): int(counts[k]) for k in keep}
+        acc_by_model[model] = {progress_label(k): float(acc[k]) for k in keep}
+    return {"frames": frames, "accuracy": acc_by_model}
 
 
 #: The Noisy set's artifact kinds, in report order (``none``: a clean frame of that set).

@@ -32,6 +32,7 @@ __all__ = [
     "DEFAULT_N_BINS",
     "ReliabilityBins",
     "accuracy",
+    "accuracy_by_progress",
     "bin_edges",
     "bin_indices",
     "calibration_errors",
@@ -42,6 +43,7 @@ __all__ = [
     "max_calibration_error",
     "reliability_bins",
     "top_label",
+    "trial_progress",
 ]
 
 
@@ -105,6 +107,51 @@ def accuracy(pred: ArrayLike, target: ArrayLike, mask: ArrayLike | None = None) 
     if ok.size == 0:
         return float("nan")
     return float(ok.mean())
+
+
+def trial_progress(trial: ArrayLike) -> NDArray[np.float64]:
+    """Each frame's place in its trial, 0 (first frame) … 1 (last frame).
+
+    Frames of a trial are taken to be in time order (as a split stores them); a trial of
+    one frame is at 0.
+    """
+    tr = _as_1d("trial", trial)
+    out = np.zeros(len(tr), dtype=np.float64)
+    for k in np.unique(tr):
+        idx = np.flatnonzero(tr == k)
+        if len(idx) > 1:
+            out[idx] = np.arange(len(idx)) / (len(idx) - 1)
+    return out
+
+
+def accuracy_by_progress(
+    pred: ArrayLike,
+    target: ArrayLike,
+    progress: ArrayLike,
+    mask: ArrayLike | None = None,
+    n_bins: int = 10,
+) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """Accuracy and frame count per equal-width bin of trial progress (see
+    :func:`trial_progress`); bin ``k`` is ``[k/K, (k+1)/K)``, the last one closed.
+
+    Shows *where* in a reach a recognizer is right: early frames of a human-like reach
+    look at the table from the resting posture, before the view depends on the target.
+    A bin with no (selected) frame has accuracy NaN.
+    """
+    _check_n_bins(n_bins)
+    ok = correctness(pred, target)
+    prog = _as_1d("progress", progress).astype(np.float64)
+    _check_same_length(pred=ok, progress=prog)
+    sel = np.ones(len(ok), bool) if mask is None else _as_1d("mask", mask).astype(bool)
+    _check_same_length(pred=ok, mask=sel)
+    if np.any((prog < 0) | (prog > 1) | ~np.isfinite(prog)):
+        raise ValueError("progress must lie in [0, 1]")
+    b = np.minimum((prog * n_bins).astype(np.int64), n_bins - 1)
+    counts = np.bincount(b[sel], minlength=n_bins).astype(np.int64)
+    hits = np.bincount(b[sel], weights=ok[sel].astype(np.float64), minlength=n_bins)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        acc = np.where(counts > 0, hits / np.maximum(counts, 1), np.nan)
+    return acc, counts
 
 
 def bin_edges(n_bins: int = DEFAULT_N_BINS) -> NDArray[np.float64]:

@@ -384,6 +384,41 @@ def _table_accuracy(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = N
     return _table(["Test set", *models], rows)
 
 
+def _table_progress(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = None) -> str:
+    """GrTj accuracy (%) on Table I's frames by trial progress: models × progress bins."""
+    block = ((metrics.get("accuracy_by_progress") or {}).get("GrTj")) or {}
+    acc: Mapping[str, Mapping[str, Any]] = block.get("accuracy") or {}
+    if not acc:
+        return ""
+    acc_sd = (((sd or {}).get("accuracy_by_progress") or {}).get("GrTj") or {}).get(
+        "accuracy"
+    ) or {}
+    bins = list(block.get("frames") or next(iter(acc.values())))
+
+    def pct1(x: Any) -> str:
+        v = _num(x)
+        return "—" if not math.isfinite(v) else f"{100 * v:.1f}"
+
+    rows = []
+    for m in _models_in({"GrTj": acc}):
+        cells = [
+            _pm(pct1(acc[m].get(b)), (acc_sd.get(m) or {}).get(b), pct1)
+            if sd
+            else pct1(acc[m].get(b))
+            for b in bins
+        ]
+        rows.append((m, cells, [""] * len(bins)))
+    frames = block.get("frames") or {}
+    rows.append(("frames", [_fmt(frames.get(b), 0) for b in bins], [""] * len(bins)))
+    return (
+        "<h3>GrTj accuracy by reach progress (%)</h3>"
+        "<p class='note'>Table I's GrTj frames grouped by their place in the trial "
+        "(0 = first frame, 1 = last). The first frames of a reach see the table from the "
+        "resting posture, before the view depends on which object is the target: chance "
+        "there is 25 %.</p>" + _table(["Model", *bins], rows)
+    )
+
+
 def _table_ece(
     block: Mapping[str, Mapping[str, Any]],
     *,
@@ -567,6 +602,7 @@ def _tables_i_ii(
         "<p class='note'>Synthetic sets: evident frames only; GrTj: frames while the arm moves "
         "toward the target. Highest per row in blue, second in green.</p>",
         _table_accuracy(metrics, sd),
+        _table_progress(metrics, sd),
         "<h2>Table II — ECE and MCE</h2>",
         f"<p class='note'>Equal-width bins, K = {html.escape(str(n_bins))}, intervals "
         "((k−1)/K, k/K]; all frames (ambiguous and evident). BMLP/BGRU: calibration-network "

@@ -41,6 +41,7 @@ AVERAGED_BLOCKS = (
     "uncertainty_by_group",
     "uncertainty_by_artifact",
     "extra_sensing",
+    "accuracy_by_progress",
 )
 # Per-bin reliability tables and the full threshold sweeps are per run; not averaged.
 _SKIPPED_KEYS = frozenset({"reliability", "sweep", "binned", "curve", "bins"})

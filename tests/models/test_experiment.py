@@ -111,6 +111,17 @@ def test_compute_metrics_blocks() -> None:
         == m["extra_sensing"]["GrTj"]["BMLP"]["image+velocity"]
     )
     assert len(check_claims(m)) == 4
+    prog = m["accuracy_by_progress"]["GrTj"]
+    assert sum(prog["frames"].values()) == accuracy_mask("GrTj", labels["GrTj"]).sum()
+    assert set(prog["accuracy"]) == set(results["GrTj"])
+    first = prog["accuracy"]["BMLP"]["0.0-0.1"]
+    fr, lab = results["GrTj"]["BMLP"], labels["GrTj"]
+    early = np.zeros(len(fr), bool)
+    for k in np.unique(lab["trial"]):
+        idx = np.flatnonzero(lab["trial"] == k)
+        early[idx[: int(np.ceil(0.1 * (len(idx) - 1) + 1e-9))]] = True
+    want = np.mean((fr.pred == lab["target"])[early & accuracy_mask("GrTj", lab)])
+    assert first == pytest.approx(want)
 
 
 def test_mismatched_lengths_are_rejected() -> None:
@@ -129,6 +140,7 @@ def test_figures_and_report(tmp_path: Path) -> None:
     assert all(p.stat().st_size > 1000 for p in figs.values())
     _, report = write_report(tmp_path, m, figs)
     assert report.read_text().count("data:image/png;base64,") == 6
+    assert "GrTj accuracy by reach progress" in report.read_text()
 
 
 @pytest.mark.slow

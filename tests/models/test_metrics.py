@@ -10,6 +10,7 @@ from models.metrics import (
     DEFAULT_N_BINS,
     ReliabilityBins,
     accuracy,
+    accuracy_by_progress,
     bin_indices,
     calibration_errors,
     confidence_histogram,
@@ -18,6 +19,7 @@ from models.metrics import (
     max_calibration_error,
     reliability_bins,
     top_label,
+    trial_progress,
 )
 
 
@@ -153,3 +155,26 @@ def test_confidence_histogram_and_ecdf() -> None:
     x, y = ecdf(np.array([3.0, 1.0, 2.0, np.nan]))
     assert x.tolist() == [1.0, 2.0, 3.0]
     assert y.tolist() == pytest.approx([1 / 3, 2 / 3, 1.0])
+
+
+def test_trial_progress_runs_0_to_1_within_each_trial():
+    prog = trial_progress([7, 7, 7, 3, 3, 3, 3, 5])
+    np.testing.assert_allclose(prog, [0, 0.5, 1, 0, 1 / 3, 2 / 3, 1, 0])
+
+
+def test_accuracy_by_progress_known_answer():
+    # one trial of 10 frames: wrong in the first 4, right after; frame 9 left out
+    pred = np.array([1, 1, 1, 1, 0, 0, 0, 0, 0, 1])
+    target = np.zeros(10, dtype=int)
+    prog = trial_progress(np.zeros(10, dtype=int))
+    mask = np.arange(10) < 9
+    acc, n = accuracy_by_progress(pred, target, prog, mask, n_bins=5)
+    # progress k/9: bins [0,.2) {0,1}, [.2,.4) {2,3}, [.4,.6) {4,5}, [.6,.8) {6,7}, [.8,1] {8}
+    np.testing.assert_array_equal(n, [2, 2, 2, 2, 1])
+    np.testing.assert_allclose(acc, [0, 0, 1, 1, 1])
+    acc_all, n_all = accuracy_by_progress(pred, target, prog, None, n_bins=5)
+    assert n_all[-1] == 2 and acc_all[-1] == 0.5
+    empty, n0 = accuracy_by_progress(pred, target, prog, np.zeros(10, bool), n_bins=5)
+    assert n0.sum() == 0 and np.isnan(empty).all()
+    with pytest.raises(ValueError, match="progress"):
+        accuracy_by_progress(pred, target, prog * 2, None)

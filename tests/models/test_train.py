@@ -165,6 +165,23 @@ def test_cli_train_calibrate_predict(tmp_path, monkeypatch, capsys) -> None:
     assert row["split"] == "train" and row["frames"] == 90
     assert row["accuracy"] > 0.5  # well above chance (1/3) on the clusters it was trained on
     assert 0 <= row["ece"] <= row["mce"] <= 1
+    assert "accuracy_by_progress" not in row  # only human-like (GrTj) splits have it
+    monkeypatch.setattr(mcli, "_table1_mask", lambda data, split, ev: np.arange(90) % 10 != 9)
+    capsys.readouterr()
+    assert main(["evaluate", "--run", str(run), "--data", str(data), "--splits", "grtj_clean"]) == 0
+    text = capsys.readouterr().out
+    assert "acc(T.I) by trial progress" in text and "0.9-1.0" not in text
+    assert (
+        main(
+            ["evaluate", "--run", str(run), "--data", str(data), "--splits", "grtj_clean", "--json"]
+        )
+        == 0
+    )
+    (row,) = json.loads(capsys.readouterr().out)["splits"]
+    prog = row["accuracy_by_progress"]
+    # 9 trials of 10 frames, the last frame of each left out: one frame per bin per trial
+    assert list(prog) == [f"{k / 10:.1f}-{(k + 1) / 10:.1f}" for k in range(9)]
+    assert all(v["frames"] == 9 for v in prog.values())
     img = tmp_path / "view.png"
     Image.fromarray(np.full((32, 32, 3), 128, np.uint8)).save(img)
     capsys.readouterr()
