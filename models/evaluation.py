@@ -51,7 +51,14 @@ from models.metrics import (
     reliability_bins,
     trial_progress,
 )
-from models.report import BAYESIAN_MODELS, MODELS, SCHEMA_VERSION, decision_summary, group_summary
+from models.report import (
+    BAYESIAN_MODELS,
+    MODELS,
+    SCHEMA_VERSION,
+    decision_summary,
+    group_summary,
+    ordered_block,
+)
 
 __all__ = [
     "ACCURACY_SETS",
@@ -159,17 +166,6 @@ def _reliability(
     return reliability_bins(np.clip(conf, 0.0, 1.0), fr.pred == target, n_bins)
 
 
-def _ordered(block: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
-    """``block[set][model]`` re-keyed in the canonical set and model order."""
-    sets = [ds for ds in SET_SPLITS if ds in block] + [ds for ds in block if ds not in SET_SPLITS]
-    out: dict[str, dict[str, Any]] = {}
-    for ds in sets:
-        per = block[ds]
-        models = [m for m in MODELS if m in per] + [m for m in per if m not in MODELS]
-        out[ds] = {m: per[m] for m in models}
-    return out
-
-
 def compute_metrics(
     results: Mapping[str, Mapping[str, FrameResults]],
     labels_by_set: Mapping[str, Mapping[str, Any]],
@@ -238,8 +234,8 @@ def compute_metrics(
     # Table order (Clean, Noisy, UfBg, UdTg, GrTj, InSf) and model order, whatever the
     # order the results came in.
     for key in ("accuracy", "calibration", "decision"):
-        metrics[key] = _ordered(metrics[key])
-    metrics["posthoc"] = {k: _ordered(v) for k, v in metrics["posthoc"].items()}
+        metrics[key] = ordered_block(metrics[key])
+    metrics["posthoc"] = {k: ordered_block(v) for k, v in metrics["posthoc"].items()}
     groups = frame_groups({ds: labels_by_set[ds] for ds in results if ds in labels_by_set})
     models_seen = [m for m in MODELS if any(m in per for per in results.values())]
     for model in models_seen:

@@ -44,6 +44,39 @@ SCHEMA_VERSION = 1
 BAYESIAN_MODELS = tuple(display_name(k) for k in BAYESIAN_KINDS)
 BASELINE_MODELS = tuple(display_name(k) for k in HEAD_KINDS if k not in BAYESIAN_KINDS)
 MODELS = (*BAYESIAN_MODELS, *BASELINE_MODELS)
+#: Test sets in the paper's table order.
+SET_ORDER = ("Clean", "Noisy", "UfBg", "UdTg", "GrTj", "InSf")
+# Blocks keyed {SET: {MODEL: ...}} (posthoc one level deeper), re-keyed by canonical_order.
+_SET_BLOCKS = ("accuracy", "calibration", "decision")
+
+
+def ordered_block(block: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """``block[set][model]`` re-keyed in the canonical set and model order (others last)."""
+    sets = [ds for ds in SET_ORDER if ds in block] + [ds for ds in block if ds not in SET_ORDER]
+    out: dict[str, dict[str, Any]] = {}
+    for ds in sets:
+        per = block[ds]
+        models = [m for m in MODELS if m in per] + [m for m in per if m not in MODELS]
+        out[ds] = {m: per[m] for m in models}
+    return out
+
+
+def canonical_order(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """A shallow copy of ``metrics`` whose per-set blocks are in table order.
+
+    ``metrics.json`` is written with sorted keys, so metrics read back from a file list
+    the sets alphabetically; the tables and the claims' evidence follow the paper's order
+    whatever order the numbers come in.
+    """
+    out = dict(metrics)
+    for key in _SET_BLOCKS:
+        if isinstance(out.get(key), Mapping):
+            out[key] = ordered_block(out[key])
+    if isinstance(out.get("posthoc"), Mapping):
+        out["posthoc"] = {k: ordered_block(v) for k, v in out["posthoc"].items()}
+    return out
+
+
 # "High SR" for the decision claim: at least this fraction of the best SR any model
 # reaches on that test set at any threshold.
 HIGH_SR_FRACTION = 0.9
@@ -721,6 +754,7 @@ def write_report(
     out_dir = Path(out_dir)
     figs = dict(figures or {})
     pngs = {name: Path(p).read_bytes() for name, p in figs.items()}
+    metrics = canonical_order(metrics)
     claims = check_claims(metrics)
     doc = dict(metrics)
     doc.setdefault("schema_version", SCHEMA_VERSION)

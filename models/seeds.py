@@ -27,7 +27,14 @@ import numpy as np
 
 from core.atomic import write_bytes_atomic, write_json_atomic
 from core.errors import UserError
-from models.report import SCHEMA_VERSION, check_claims, claim_margins, jsonable, render_seed_summary
+from models.report import (
+    SCHEMA_VERSION,
+    canonical_order,
+    check_claims,
+    claim_margins,
+    jsonable,
+    render_seed_summary,
+)
 
 log = logging.getLogger(__name__)
 
@@ -134,7 +141,7 @@ def summarize_seeds(out: Path, per_seed: Mapping[int, Mapping[str, Any]]) -> dic
     """Write ``OUT/metrics.json`` and ``OUT/report.html`` for the per-seed metrics."""
     out = Path(out)
     seeds = sorted(per_seed)
-    runs = [per_seed[s] for s in seeds]
+    runs = [canonical_order(per_seed[s]) for s in seeds]
     mean, sd = mean_and_sd(runs)
     first_run = dict(runs[0].get("run") or {})
     run = {k: v for k, v in first_run.items() if k not in ("seed", "seconds", "command")}

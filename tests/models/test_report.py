@@ -150,3 +150,22 @@ def test_render_html_escapes_text() -> None:
     m = _passing_metrics()
     m["run"]["command"] = "<script>alert(1)</script>"
     assert "<script>alert" not in render_html(m)
+
+
+def test_metrics_read_back_from_json_keep_the_table_order(tmp_path: Path) -> None:
+    """metrics.json is written with sorted keys; a report made from it still lists the
+    sets in the paper's order (Clean, Noisy, UfBg, GrTj, InSf) in tables and evidence."""
+    write_report(tmp_path, _passing_metrics())
+    again = json.loads((tmp_path / "metrics.json").read_text())
+    assert list(again["calibration"]) == sorted(again["calibration"])  # alphabetical on disk
+    out = tmp_path / "again"
+    out.mkdir()
+    write_report(out, again)
+    doc = json.loads((out / "metrics.json").read_text())
+    ece_evidence = doc["claims"][0]["evidence"]
+    order = [ece_evidence.index(f"{ds}:") for ds in ("Clean", "Noisy", "UfBg", "GrTj", "InSf")]
+    assert order == sorted(order)
+    html_text = (out / "report.html").read_text()
+    table2 = html_text[html_text.index("Table II") :]
+    cols = [table2.index(f"<th>{ds}</th>") for ds in ("Clean", "Noisy", "UfBg", "GrTj", "InSf")]
+    assert cols == sorted(cols)
