@@ -39,6 +39,7 @@ from models.experiment_units import (
     extract_split,
     load_results,
     random_backbone,
+    recorded_seconds,
     render_split,
     train_run,
 )
@@ -340,22 +341,23 @@ def finish_experiment(
     return metrics
 
 
-#: ``run.seconds`` keys: the seconds its units took, by stage.
-_STAGE_OF = {
-    "dataset": "dataset",
-    "features": "features",
-    "train": "models",
-    "calibrate": "models",
-    "evaluate": "models",
-}
-
-
 def _stage_seconds(plan: ExperimentPlan, unit_seconds: Mapping[str, Any]) -> dict[str, float]:
+    """Seconds per stage, whenever the work was done: a resumed run plans no unit for a
+    complete split or run, so the dataset and models stages sum the records kept beside
+    the outputs (the manifest; each run's metrics.json and evaluate.json)."""
+    from sim.dataset import read_manifest
+
     out = {"dataset": 0.0, "features": 0.0, "models": 0.0}
     for u in plan.units:
         got = unit_seconds.get(u.key)
+        if u.kind == "features" and isinstance(got, int | float):
+            out["features"] += float(got)
+    out["models"] = sum(recorded_seconds(spec) for spec in plan.specs)
+    splits = read_manifest(plan.data_root).get("splits") or {}
+    for split in NEEDED_SPLITS:
+        got = (splits.get(split) or {}).get("seconds")
         if isinstance(got, int | float):
-            out[_STAGE_OF[u.kind]] += float(got)
+            out["dataset"] += float(got)
     return out
 
 

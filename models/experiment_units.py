@@ -2,7 +2,11 @@
 
 Each unit is a plain function of picklable arguments that reads its inputs from, and
 writes its output to, the experiment's folders, and does nothing when that output is
-already there and valid (so a re-run resumes, and a retried task computes nothing twice):
+already there and valid (so a re-run resumes, and a retried task computes nothing twice).
+Each returns the seconds its output took to make: measured when it makes it, read back
+from the record kept beside the output when it was already there (0 for outputs made
+before such records existed), so a resumed experiment still reports what every stage
+cost:
 
 ==================  ================================================  ==================
 unit                output                                            after
@@ -22,6 +26,7 @@ executor (:mod:`models.executor`).
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from collections.abc import Iterator
@@ -32,6 +37,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from core.atomic import write_json_atomic
 from models.report import BAYESIAN_MODELS, MODELS
 
 if TYPE_CHECKING:  # the metrics (and matplotlib) load only when results are read
@@ -49,6 +55,7 @@ __all__ = [
     "evaluate_run",
     "extract_split",
     "load_results",
+    "recorded_seconds",
     "render_split",
     "train_run",
 ]
@@ -280,12 +287,42 @@ def load_results(path: Path) -> FrameResults | None:
 
 # ---------------------------------------------------------------------------- the units
 
+#: Beside a run's per-frame results: how long evaluating it took.
+EVALUATE_RECORD = "evaluate.json"
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        loaded = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return loaded if isinstance(loaded, dict) else {}
+
+
+def recorded_seconds(spec: RunSpec) -> float:
+    """What training, calibrating and evaluating the run of ``spec`` took, from the
+    records beside its outputs (0 for a step without a record)."""
+    metrics = _read_json(spec.run_dir / "metrics.json")
+    return (
+        _seconds(metrics.get("seconds"), 0.0)
+        + _seconds((metrics.get("calibration") or {}).get("seconds"), 0.0)
+        + _seconds(_read_json(spec.result_dir / EVALUATE_RECORD).get("seconds"), 0.0)
+    )
+
+
+def _seconds(recorded: Any, fallback: float) -> float:
+    """A recorded duration when there is a valid one, else ``fallback``."""
+    if isinstance(recorded, int | float) and not isinstance(recorded, bool) and recorded >= 0:
+        return float(recorded)
+    return float(fallback)
+
 
 def render_split(
     data_root: Path, dataset_preset: str, seed: int, split: str, workers: int, progress: bool
 ) -> float:
-    """Render one dataset split (kept when complete); returns the seconds it took."""
-    from sim.dataset import generate
+    """Render one dataset split (kept when complete); returns the seconds rendering it
+    took (the manifest's record)."""
+    from sim.dataset import generate, read_manifest
     from sim.presets import get_preset
 
     t0 = time.perf_counter()
@@ -297,16 +334,21 @@ def render_split(
         progress=progress,
         workers=workers,
     )
-    return time.perf_counter() - t0
+    recorded = ((read_manifest(data_root).get("splits") or {}).get(split) or {}).get("seconds")
+    return _seconds(recorded, time.perf_counter() - t0)
 
 
 def extract_split(data_root: Path, split: str, backbone: BackboneRef, progress: bool) -> float:
-    """The backbone features of one split, into the feature cache; returns the seconds."""
-    from models.features import extract_features
+    """The backbone features of one split, into the feature cache; returns the seconds
+    extracting them took (the cache's record)."""
+    from models.features import cache_paths, extract_features
 
     t0 = time.perf_counter()
-    extract_features(data_root, split, LazyBackbone(backbone), progress=progress)
-    return time.perf_counter() - t0
+    bb = LazyBackbone(backbone)
+    extract_features(data_root, split, bb, progress=progress)
+    return _seconds(
+        _read_json(cache_paths(data_root, split, bb.id)[1]).get("seconds"), time.perf_counter() - t0
+    )
 
 
 @dataclass(frozen=True)
@@ -326,11 +368,12 @@ class RunSpec:
     def run_dir(self) -> Path:
         return self.work / "runs" / self.regime.name / self.model
 
+    @property
+    def result_dir(self) -> Path:
+        return self.work / "results" / self.regime.name / self.model
+
     def result_paths(self) -> dict[str, Path]:
-        return {
-            name: self.work / "results" / self.regime.name / self.model / f"{name}.npz"
-            for name, _ in self.regime.tests
-        }
+        return {name: self.result_dir / f"{name}.npz" for name, _ in self.regime.tests}
 
     @property
     def bayesian(self) -> bool:
@@ -378,8 +421,8 @@ def train_run(spec: RunSpec) -> float:
     class_names = _class_names()
     kind = spec.model.lower()
     try:
-        load_run(spec.run_dir, expect_kind=kind, expect_classes=class_names)
-        return time.perf_counter() - t0
+        kept = load_run(spec.run_dir, expect_kind=kind, expect_classes=class_names)
+        return _seconds(kept.metrics.get("seconds"), 0.0)
     except CheckpointError:
         pass
     with _one_thread():
@@ -402,10 +445,14 @@ def train_run(spec: RunSpec) -> float:
         seed=spec.seed,
         train={**cfg.to_dict(), "split": spec.regime.train, "val_split": spec.regime.val},
     )
+    seconds = time.perf_counter() - t0
     save_run(
-        spec.run_dir, config, res.head, metrics={"best_epoch": res.best_epoch, "best": res.best}
+        spec.run_dir,
+        config,
+        res.head,
+        metrics={"best_epoch": res.best_epoch, "best": res.best, "seconds": round(seconds, 2)},
     )
-    return time.perf_counter() - t0
+    return seconds
 
 
 def calibrate_run(spec: RunSpec) -> float:
@@ -417,8 +464,8 @@ def calibrate_run(spec: RunSpec) -> float:
 
     t0 = time.perf_counter()
     try:
-        load_run(spec.run_dir, require_calibrator=True)
-        return time.perf_counter() - t0
+        kept = load_run(spec.run_dir, require_calibrator=True)
+        return _seconds((kept.metrics.get("calibration") or {}).get("seconds"), 0.0)
     except CheckpointError:
         run = load_run(spec.run_dir)
     p = spec.preset
@@ -442,8 +489,9 @@ def calibrate_run(spec: RunSpec) -> float:
             patience=p.calib_patience,
             seed=spec.seed,
         )
-    save_calibrator(spec.run_dir, cal, report.to_dict())
-    return time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    save_calibrator(spec.run_dir, cal, {**report.to_dict(), "seconds": round(seconds, 2)})
+    return seconds
 
 
 def evaluate_run(spec: RunSpec) -> float:
@@ -457,8 +505,9 @@ def evaluate_run(spec: RunSpec) -> float:
 
     t0 = time.perf_counter()
     paths = spec.result_paths()
+    record = spec.result_dir / EVALUATE_RECORD
     if all(load_results(path) is not None for path in paths.values()):
-        return time.perf_counter() - t0
+        return _seconds(_read_json(record).get("seconds"), 0.0)
     p = spec.preset
     bayesian = spec.bayesian
     with _one_thread():
@@ -507,4 +556,6 @@ def evaluate_run(spec: RunSpec) -> float:
                     alternatives=alts,
                 ),
             )
-    return time.perf_counter() - t0
+    seconds = time.perf_counter() - t0
+    write_json_atomic(record, {"seconds": round(seconds, 2)})
+    return seconds

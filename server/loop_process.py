@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import faulthandler
 import itertools
 import logging
 import multiprocessing as mp
@@ -126,6 +127,10 @@ def _raise_priority(nice: int) -> None:
         log.info("control loop runs at niceness %+d", nice)
 
 
+#: Asks the loop process for its threads' stacks (faulthandler) when a stop hangs.
+DUMP_SIGNAL = signal.SIGUSR1
+
+
 def _loop_main(
     config: ConsoleConfig, require_model: bool, conn: Connection, inputs: Connection
 ) -> None:
@@ -137,6 +142,8 @@ def _loop_main(
 
     # Ctrl-C reaches the whole process group: the web process stops this one in order.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A stop that hangs asks for every thread's stack (to stderr) before it terminates.
+    faulthandler.register(DUMP_SIGNAL, all_threads=True)
     _raise_priority(config.loop_nice)
     send_lock = threading.Lock()
 
@@ -224,8 +231,30 @@ def _loop_main(
 # --------------------------------------------------------------------------- web process
 
 
+def _process_state(pid: int) -> str:
+    """The kernel's view of ``pid`` (state and wait channel), for the log; Linux only."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            state = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("State:")), "?")
+    except OSError:
+        return "state unknown"
+    try:
+        with open(f"/proc/{pid}/wchan") as f:
+            wchan = f.read().strip() or "-"
+    except OSError:
+        wchan = "?"
+    return f"state {state}, waiting in {wchan}"
+
+
 class LoopProcess(Listeners):
     """The app's backend (``server.backend.ConsoleBackend``) over a loop in another process."""
+
+    #: stop(): how long the loop process gets to stop after the stop message, then after
+    #: SIGTERM, then after SIGKILL (a thread in uninterruptible sleep, e.g. in a driver or
+    #: on a loaded disk, delays even SIGKILL).
+    STOP_WAIT_S = 15.0
+    TERM_WAIT_S = 5.0
+    KILL_WAIT_S = 30.0
 
     def __init__(
         self,
@@ -330,15 +359,33 @@ class LoopProcess(Listeners):
         if self._proc.is_alive():
             with contextlib.suppress(OSError, ValueError):
                 self._send(("stop",))
-            self._proc.join(15)
-        if self._proc.is_alive():
-            log.warning("the control-loop process did not stop; terminating it")
+            self._proc.join(self.STOP_WAIT_S)
+        if self._proc.is_alive() and self._proc.pid is not None:
+            log.warning(
+                "the control-loop process did not stop within %.0f s (%s); its threads' "
+                "stacks follow on stderr; terminating it",
+                self.STOP_WAIT_S,
+                _process_state(self._proc.pid),
+            )
+            with contextlib.suppress(OSError):
+                os.kill(self._proc.pid, DUMP_SIGNAL)
+            time.sleep(0.5)
             self._proc.terminate()
-            self._proc.join(5)
-        if self._proc.is_alive():  # stuck where SIGTERM cannot reach (seen once in tests)
-            log.error("the control-loop process ignored SIGTERM; killing it")
+            self._proc.join(self.TERM_WAIT_S)
+        if self._proc.is_alive() and self._proc.pid is not None:
+            # Stuck where SIGTERM cannot reach (seen twice in full test runs).
+            log.error(
+                "the control-loop process ignored SIGTERM (%s); killing it",
+                _process_state(self._proc.pid),
+            )
             self._proc.kill()
-            self._proc.join(5)
+            self._proc.join(self.KILL_WAIT_S)
+        if self._proc.is_alive() and self._proc.pid is not None:
+            log.error(
+                "the control-loop process outlived SIGKILL for %.0f s (%s)",
+                self.KILL_WAIT_S,
+                _process_state(self._proc.pid),
+            )
         self._conn.close()
         self._inputs.close()
 

@@ -189,6 +189,12 @@ def test_tiny_preset_end_to_end_and_resume(tmp_path: Path) -> None:
     assert (
         again["calibration"]["Noisy"]["BMLP"]["ece"] == doc["calibration"]["Noisy"]["BMLP"]["ece"]
     )
+    # ... and every stage still reports what it cost when it ran (read back from the
+    # records beside the outputs), not the moments the resumed run spent finding them.
+    first, later = doc["run"]["seconds"], again["run"]["seconds"]
+    for stage in ("dataset", "features", "models"):
+        assert first[stage] > 0
+        assert later[stage] == pytest.approx(first[stage], rel=0.02, abs=0.2)
 
 
 def test_cli_rejects_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

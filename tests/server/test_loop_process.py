@@ -173,3 +173,43 @@ def test_a_loop_process_that_dies_at_start_is_a_clear_error(tmp_path: Any) -> No
     lp = LoopProcess(config, require_model=False, child_main=_die_at_start)
     with pytest.raises(UserError, match=r"exited during start-up \(exit code 3\)"):
         lp.start()
+
+
+def _hang_after_ready(config: Any, require_model: bool, conn: Any, inputs: Any) -> None:
+    """Runs in the child instead of the control loop: reports ready, then ignores the stop
+    message and SIGTERM (as a loop stuck in a driver would)."""
+    import faulthandler
+    import signal
+    import time
+
+    from server.loop_process import DUMP_SIGNAL
+
+    faulthandler.register(DUMP_SIGNAL, all_threads=True)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    settings = config.wire_settings().model_dump()
+    conn.send(
+        (
+            "ready",
+            {"class_names": [], "targets": [], "settings": settings, "demo": False, "model": None},
+        )
+    )
+    while True:
+        time.sleep(0.05)
+
+
+def test_a_loop_process_that_ignores_stop_and_sigterm_is_killed_and_diagnosed(
+    tmp_path: Any, caplog: pytest.LogCaptureFixture, capfd: pytest.CaptureFixture[str]
+) -> None:
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = LoopProcess(config, require_model=False, child_main=_hang_after_ready)
+    lp.STOP_WAIT_S = lp.TERM_WAIT_S = 1.0
+    lp.start()
+    proc = lp._proc
+    lp.stop()
+    assert not proc.is_alive() and proc.exitcode == -9  # SIGKILL
+    text = caplog.text
+    assert "did not stop within 1 s (state " in text and "ignored SIGTERM (state " in text
+    # the child's threads' stacks, from faulthandler on the dump signal
+    assert "_hang_after_ready" in capfd.readouterr().err
