@@ -18,6 +18,7 @@ the same files.
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -122,6 +123,13 @@ class RayExecutor:
                 if self.address == "auto"
                 else "check the address and that `ray start` runs there"
             )
+            if self.address != "local" and os.environ.get("RAY_AUTH_MODE") != "token":
+                # Ray reports a refused token as a failed connection.
+                hint += (
+                    "; if the cluster uses token authentication, set RAY_AUTH_MODE=token "
+                    "here too and give this machine the cluster's token (~/.ray/auth_token "
+                    "or RAY_AUTH_TOKEN)"
+                )
             raise UserError(f"cannot join the Ray cluster at {self.address!r}: {e}; {hint}") from e
         log.info("ray: connected (%s), %s", self.address, ray.cluster_resources())
 

@@ -163,3 +163,33 @@ def _raise_user_error(where: str) -> None:
     from core.errors import UserError
 
     raise UserError(f"no space left in {where}")
+
+
+@pytest.mark.parametrize(
+    ("auth_mode", "hinted"), [(None, True), ("token", False)], ids=["no-token", "token"]
+)
+def test_a_cluster_that_cannot_be_joined_is_a_clear_error(
+    monkeypatch: pytest.MonkeyPatch, auth_mode: str | None, hinted: bool
+) -> None:
+    """Ray reports a refused token as a failed connection; the error says what to try."""
+    import models.executor as executor
+    from core.errors import UserError
+
+    class FakeRay:
+        @staticmethod
+        def is_initialized() -> bool:
+            return False
+
+        @staticmethod
+        def init(**kwargs: Any) -> None:
+            raise ConnectionError("Failed to connect to Ray cluster at 10.0.0.9:6379")
+
+    monkeypatch.setattr(executor, "import_ray", lambda: FakeRay)
+    if auth_mode is None:
+        monkeypatch.delenv("RAY_AUTH_MODE", raising=False)
+    else:
+        monkeypatch.setenv("RAY_AUTH_MODE", auth_mode)
+    with pytest.raises(UserError, match=r"cannot join the Ray cluster at '10\.0\.0\.9:6379'") as e:
+        RayExecutor("10.0.0.9:6379")
+    assert "`ray start` runs there" in str(e.value)
+    assert ("RAY_AUTH_MODE=token" in str(e.value)) is hinted
