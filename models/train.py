@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
+import warnings
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -61,6 +62,15 @@ class TrainResult:
     @property
     def best(self) -> dict[str, float]:
         return self.history[self.best_epoch - 1] if self.history else {}
+
+
+def read_only_tensor(a: np.ndarray) -> torch.Tensor:
+    """A tensor sharing ``a``'s memory, which may be read-only (a memory-mapped feature
+    cache). Training only reads it, so torch's warning about non-writable arrays (which
+    would otherwise print on every ``grasp train``) does not apply and is silenced here."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="The given NumPy array is not writable")
+        return torch.as_tensor(a)
 
 
 def _set_input_stats(head: Head, feats: np.ndarray) -> None:
@@ -111,7 +121,7 @@ def deterministic_logits(head: Head, fs: FeatureSet, *, batch_trials: int = 64) 
                     out[fs.trials[i]] = logits[b, :n].numpy()
         elif isinstance(head, MLPHead):
             for s in range(0, len(fs), 4096):
-                logits, _ = head(torch.as_tensor(fs.feats[s : s + 4096]))
+                logits, _ = head(read_only_tensor(fs.feats[s : s + 4096]))
                 out[s : s + 4096] = logits.numpy()
     return out
 
@@ -184,7 +194,7 @@ def _train_head(
                 losses.append(float(loss.detach()))
         else:
             order = rng.permutation(len(train))
-            xs, ys = torch.as_tensor(train.feats), torch.as_tensor(train.targets)
+            xs, ys = read_only_tensor(train.feats), torch.as_tensor(train.targets)
             for s in range(0, len(order), cfg.batch_size):
                 idx = torch.as_tensor(order[s : s + cfg.batch_size])
                 logits, logvar = head(xs[idx])
