@@ -17,12 +17,15 @@ amounts are initializers rather than the shape arithmetic the exporter writes.
 from __future__ import annotations
 
 import io
+import logging
 import os
 import tempfile
 import warnings
 
 import numpy as np
 import torch
+
+log = logging.getLogger(__name__)
 
 ONNX_OPSET = 17
 # Bumped whenever the graph written for the same weights changes (cache file names).
@@ -46,7 +49,13 @@ def export_onnx(module: torch.nn.Module, input_size: int) -> bytes:
             opset_version=ONNX_OPSET,
             dynamo=False,
         )
-    return fold_pads_into_convs(constant_fold(buf.getvalue()))
+    raw = buf.getvalue()
+    try:
+        folded = constant_fold(raw)
+    except OSError as e:  # no writable temporary folder: the unfolded graph is correct, slower
+        log.warning("cannot constant-fold the ONNX graph (%s); using it unfolded", e)
+        return raw
+    return fold_pads_into_convs(folded)
 
 
 def constant_fold(model: bytes) -> bytes:

@@ -102,3 +102,19 @@ def test_a_graph_without_pads_is_unchanged_in_behaviour():
     model = export_onnx(net, 8)
     again = fold_pads_into_convs(model)
     assert _ops(again) == _ops(model)
+
+
+def test_without_a_temporary_folder_the_unfolded_graph_is_used(monkeypatch, caplog):
+    import tempfile
+
+    def no_tmp(*args, **kwargs):
+        raise OSError("no temporary folder")
+
+    monkeypatch.setattr(tempfile, "mkstemp", no_tmp)
+    net = _Pooled(_same_pad_net())
+    model = export_onnx(net, 32)
+    assert "Pad" in _ops(model) and "unfolded" in caplog.text
+    x = np.random.default_rng(2).random((1, 3, 32, 32), dtype=np.float32)
+    with torch.no_grad():
+        want = net(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(_run(model, x), want, atol=1e-5, rtol=1e-4)
