@@ -47,21 +47,28 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from server.recording.replay import format_report, replay, write_report
 
     if args.serve:
-        if args.run is not None:
-            raise UserError("--serve plays the recording as it is; leave out --run")
+        if args.run is not None or args.calibrator is not None:
+            raise UserError("--serve plays the recording as it is; leave out --run/--calibrator")
         from server.recording.serve import serve_playback
         from server.settings import load_config
 
         overrides = {"host": args.host, "port": args.port, "database_url": args.database_url}
         config = load_config(None, {k: v for k, v in overrides.items() if v is not None})
         return serve_playback(args.file, config, speed=args.speed)
-    if args.run is None:
+    if args.run is not None and args.calibrator is not None:
         raise UserError(
-            "give the recognizer to replay with (--run models/checkpoints/bgru) or --serve"
+            "--calibrator replays only the calibration of the recorded estimates; "
+            "leave out --run (or replay the whole recognizer with --run alone)"
+        )
+    if args.run is None and args.calibrator is None:
+        raise UserError(
+            "give the recognizer to replay with (--run models/checkpoints/bgru), a calibrator "
+            "(--calibrator RUN) or --serve"
         )
     r = replay(
         args.file,
         args.run,
+        calibrator=args.calibrator,
         seed=args.seed,
         threshold=args.threshold,
         dwell_frames=args.dwell_frames,
@@ -133,15 +140,25 @@ def register(sub: Commands) -> None:
             ".csv (p̂ traces per frame) unless --out is given.\n"
             "--serve instead plays the recording back in the console (its web app, with\n"
             "login) at --speed times real time: observers see it as a live run, marked as a\n"
-            "replay; nothing can be controlled.\n\n"
+            "replay; nothing can be controlled.\n"
+            "--calibrator RUN instead keeps each recorded estimate (prediction and\n"
+            "uncertainties) and gives it the p̂ of RUN's calibration network (same head\n"
+            "kind): when would autonomy have acted with that calibrator? No network runs.\n\n"
             "examples:\n"
             "  grasp replay session-3.mcap --run models/checkpoints/bgru\n"
             "  grasp replay run.mcap --run models/checkpoints/bmlp --threshold 0.7 --dwell 3\n"
+            "  grasp replay session-3.mcap --calibrator runs/bgru-recalibrated --threshold 0.8\n"
             "  grasp replay session-3.mcap --serve --speed 2 --port 8001  # observers watch\n"
         ),
     )
     p.add_argument("file", type=Path)
     p.add_argument("--run", type=Path, default=None, help="run folder of the recognizer")
+    p.add_argument(
+        "--calibrator",
+        type=Path,
+        default=None,
+        help="run folder whose calibrator re-scores the recorded estimates",
+    )
     add_seed(p, default=None, help="MC-dropout seed; omitted: the recorded one")
     p.add_argument("--threshold", type=float, default=None, help="θ; omitted: the recorded one")
     p.add_argument(

@@ -10,6 +10,12 @@ recorded, or as given) so that the report says when autonomy acted, and would ha
 With the same model and seed and a lossless recording (``--record-camera png``) the
 replayed estimates equal the recorded ones exactly; JPEG frames are what the console
 streams but not what its recognizer saw, so they agree closely, not exactly.
+
+``--calibrator RUN`` replays only the calibration: each recorded estimate keeps its
+prediction and its three uncertainties, and the calibration network of ``RUN`` (fitted
+for the same head kind) gives it a new p̂. No frame is decoded and no network runs, so
+it works on any recording (JPEG frames too) and takes a moment; the report then says
+when autonomy would have acted with that calibrator.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import csv
 import json
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -102,10 +108,38 @@ def autonomy_trace(
     return out
 
 
+class Recalibrator:
+    """Recorded estimates with the p̂ of another calibration network (``--calibrator``)."""
+
+    def __init__(self, run_dir: Path, recorded_model: str | None) -> None:
+        from models.calibration import FastCalibrator
+        from models.checkpoint import CheckpointError, load_run
+
+        try:
+            run = load_run(Path(run_dir), require_calibrator=True)
+        except CheckpointError as e:
+            raise UserError(f"--calibrator {run_dir}: {e}") from e
+        if run.calibrator is None:  # load_run requires it; keeps the type checker honest
+            raise UserError(f"--calibrator {run_dir}: the run has no calibrator")
+        kind = run.config.kind
+        if recorded_model is not None and kind != recorded_model:
+            raise UserError(
+                f"the calibrator of {run_dir} was fitted on the uncertainties of a {kind} "
+                f"head; this recording's estimates come from {recorded_model}"
+            )
+        self._cal = FastCalibrator(run.calibrator)
+        self.model_name = f"{kind}-calibrator"
+
+    def __call__(self, old: Estimate) -> Estimate:
+        u = np.array([old.entropy, old.mutual_info, old.data_uncertainty], dtype=np.float64)
+        return replace(old, p_calibrated=float(self._cal(u)))
+
+
 def replay(
     path: Path,
-    run_dir: Path,
+    run_dir: Path | None,
     *,
+    calibrator: Path | None = None,
     seed: int | None = None,
     threshold: float | None = None,
     dwell_frames: int | None = None,
@@ -113,8 +147,14 @@ def replay(
     recognizer: Any = None,
     progress: bool = False,
 ) -> dict[str, Any]:
-    """Replay ``path`` through the recognizer of ``run_dir`` (or ``recognizer``); the
-    comparison as a dict (see :func:`format_report`), per-frame rows under ``frames``."""
+    """Replay ``path`` through the recognizer of ``run_dir`` (or ``recognizer``), or only
+    through the calibration network of ``calibrator``; the comparison as a dict (see
+    :func:`format_report`), per-frame rows under ``rows``."""
+    if (run_dir is None) == (calibrator is None) and recognizer is None:
+        raise UserError(
+            "replay needs a recognizer's run folder (--run RUN) or a calibrator's "
+            "(--calibrator RUN), one of the two"
+        )
     contents = read_records(path)
     meta = contents.metadata.get("grasp", {})
     frames = recorded_frames(path)
@@ -122,7 +162,14 @@ def replay(
         raise UserError(f"{path} has no camera frames to replay")
     if seed is None:
         seed = int(meta.get("seed", 0))
-    if recognizer is None:
+    recalibrate: Recalibrator | None = None
+    if calibrator is not None:
+        model = meta.get("model")
+        recalibrate = Recalibrator(calibrator, None if model in (None, "None") else str(model))
+        if not any(fr.estimate is not None for fr in frames):
+            raise UserError(f"{path} holds no estimates to recalibrate")
+    elif recognizer is None:
+        assert run_dir is not None
         from models.recognizer import load_recognizer
 
         if not Path(run_dir).is_dir():
@@ -154,15 +201,21 @@ def replay(
         t = (fr.log_ns - t0) / 1e9
         rec_trial = int(fr.estimate.get("trial", 0)) if fr.estimate is not None else trial
         if rec_trial is not None and rec_trial != trial:
-            try:
-                recognizer.reset(trial=rec_trial)  # the recorded reach's masks
-            except TypeError:  # a recognizer without numbered trials
-                recognizer.reset()
+            if recognizer is not None:
+                try:
+                    recognizer.reset(trial=rec_trial)  # the recorded reach's masks
+                except TypeError:  # a recognizer without numbered trials
+                    recognizer.reset()
             trial = rec_trial
             from_start = fr.estimate is not None and int(fr.estimate.get("trial_step", 0)) == 0
-        rgb = decode_image(fr.image)
-        est = recognizer.step(Frame(rgb=rgb, t=t, source="replay", index=fr.frame_id or i))
         old = estimate_from_message(fr.estimate) if fr.estimate is not None else None
+        if recalibrate is not None:
+            if old is None:
+                continue  # nothing recorded to give a new p̂
+            est = recalibrate(old)
+        else:
+            rgb = decode_image(fr.image)
+            est = recognizer.step(Frame(rgb=rgb, t=t, source="replay", index=fr.frame_id or i))
         recorded.append((t, old))
         replayed.append((t, est))
         rows.append(
@@ -201,8 +254,8 @@ def replay(
         "file": str(path),
         "camera_format": frames[0].format,
         "recorded_model": meta.get("model"),
-        "replay_model": recognizer.model_name,
-        "replay_run": str(run_dir),
+        "replay_model": (recalibrate or recognizer).model_name,
+        "replay_run": str(calibrator if recalibrate is not None else run_dir),
         "seed": seed,
         "frames": len(rows),
         "compared": len(both),

@@ -85,3 +85,46 @@ def test_same_model_replay_reproduces_the_recorded_estimates_exactly(tmp_path: P
     assert "replay_acted" in report and "console_acted" in report
     lines = out.with_suffix(".csv").read_text().splitlines()
     assert len(lines) == r["frames"] + 1 and lines[0].startswith("t,frame_id,trial")
+
+
+@pytest.mark.slow
+def test_calibrator_replay_rescores_the_recorded_estimates(tmp_path: Path) -> None:
+    """--calibrator keeps each recorded prediction and its uncertainties and gives it the
+    p̂ of another calibration network: the recording's own calibrator gives back the
+    recorded p̂ exactly, a changed one other p̂ with the same targets."""
+    import shutil
+
+    import torch
+
+    from core.errors import UserError
+    from models.checkpoint import load_run, save_calibrator
+
+    path = record_run(tmp_path, model="bgru", targets=[1], camera="jpeg")
+    same = replay(path, None, calibrator=CHECKPOINTS / "bgru")
+    assert same["replay_model"] == "bgru-calibrator" and same["compared"] > 20
+    assert same["compared"] == same["frames"]  # frames without an estimate are left out
+    assert same["identical"] == same["compared"] and same["max_abs_dp"] == 0.0
+
+    changed = tmp_path / "bgru-recalibrated"
+    shutil.copytree(CHECKPOINTS / "bgru", changed)
+    run = load_run(changed, require_calibrator=True)
+    assert run.calibrator is not None
+    with torch.no_grad():
+        run.calibrator.fc3.bias -= 3.0  # far less confident
+    save_calibrator(changed, run.calibrator)
+    out = tmp_path / "recal"
+    args = ["replay", str(path), "--calibrator", str(changed), "--out", str(out)]
+    assert main([*args, "--threshold", "0.9"]) == 0
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["agreement"] == 1.0  # the predictions are the recorded ones
+    assert report["identical"] == 0 and report["max_abs_dp"] > 0.05
+    rows = out.with_suffix(".csv").read_text().splitlines()
+    assert len(rows) == same["frames"] + 1
+    assert report["replay_settings"]["threshold"] == 0.9
+    assert len(report["replay_acted"]) <= len(report["recorded_acted"])
+
+    with pytest.raises(UserError, match="fitted on the uncertainties of a bmlp head"):
+        replay(path, None, calibrator=CHECKPOINTS / "bmlp")
+    assert main(["replay", str(path), "--calibrator", str(changed), "--run", str(changed)]) == 2
+    with pytest.raises(UserError, match="--calibrator"):
+        replay(path, None, calibrator=tmp_path / "nowhere")
