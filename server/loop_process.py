@@ -34,6 +34,7 @@ This module imports no HTTP code: it is control-side code that the web side call
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import faulthandler
 import itertools
@@ -79,33 +80,53 @@ START_TIMEOUT_S = 120.0
 
 
 class _Mailbox:
-    """One slot: the newest tick, plus every released key since the last take."""
+    """Ticks on their way to the web process: a short FIFO of ``depth`` ticks, plus every
+    released key since the last take.
 
-    def __init__(self) -> None:
+    A sender held up for a few ticks (a busy CPU) loses none of them, so recordings made
+    in the web process stay complete; beyond ``depth`` the oldest tick is dropped (and
+    counted), so the web side never falls more than ``depth`` ticks behind the loop.
+    ``put`` never blocks: it runs on the loop thread.
+    """
+
+    def __init__(self, depth: int = 8) -> None:
+        if depth < 1:
+            raise ValueError(f"depth must be >= 1, got {depth}")
         self._cv = threading.Condition()
-        self._item: tuple[Snapshot, Any, Health | None] | None = None
+        self._items: collections.deque[tuple[Snapshot, Any, Health | None]] = collections.deque()
+        self._depth = depth
         self._released: dict[str, set[str]] = {}
         self._closed = False
+        self.dropped = 0
 
     def put(
         self, snap: Snapshot, pose: Any, health: Health | None, released: dict[str, set[str]]
     ) -> None:
         with self._cv:
-            old_health = self._item[2] if self._item is not None else None
-            self._item = (snap, pose, health or old_health)
+            self._items.append((snap, pose, health))
+            if len(self._items) > self._depth:
+                _, _, old_health = self._items.popleft()
+                self.dropped += 1
+                first = self._items[0]
+                if first[2] is None and old_health is not None:  # keep the newer health
+                    self._items[0] = (first[0], first[1], old_health)
             for src, keys in released.items():
                 self._released.setdefault(src, set()).update(keys)
             self._cv.notify()
 
-    def take(self) -> tuple[tuple[Snapshot, Any, Health | None], dict[str, set[str]]] | None:
+    def take(
+        self,
+    ) -> tuple[list[tuple[Snapshot, Any, Health | None]], dict[str, set[str]]] | None:
+        """Every waiting tick, oldest first, and the released keys; None once closed."""
         with self._cv:
-            while self._item is None and not self._closed:
+            while not self._items and not self._closed:
                 self._cv.wait(0.5)
-            if self._item is None:
+            if not self._items:
                 return None
-            item, released = self._item, self._released
-            self._item, self._released = None, {}
-            return item, released
+            items, released = list(self._items), self._released
+            self._items.clear()
+            self._released = {}
+            return items, released
 
     def close(self) -> None:
         with self._cv:
@@ -173,9 +194,11 @@ def _loop_main(
             got = box.take()
             if got is None:
                 return
-            (snap, pose, health), released = got
+            items, released = got
             try:
-                send(("tick", snap, pose, health, released))
+                for k, (snap, pose, health) in enumerate(items):
+                    last = k == len(items) - 1
+                    send(("tick", snap, pose, health, released if last else {}))
             except (OSError, EOFError, ValueError):
                 return
 

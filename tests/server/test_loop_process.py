@@ -213,3 +213,35 @@ def test_a_loop_process_that_ignores_stop_and_sigterm_is_killed_and_diagnosed(
     assert "did not stop within 1 s (state " in text and "ignored SIGTERM (state " in text
     # the child's threads' stacks, from faulthandler on the dump signal
     assert "_hang_after_ready" in capfd.readouterr().err
+
+
+def test_the_tick_mailbox_keeps_a_short_fifo_and_never_blocks() -> None:
+    """Ticks wait in order for a held-up sender (recordings stay complete); past the depth
+    the oldest go, counted, and the newest health is never lost with them."""
+    import threading
+
+    from server.loop_process import _Mailbox
+
+    box = _Mailbox(depth=3)
+    box.put("s0", None, "h0", {})  # type: ignore[arg-type]
+    box.put("s1", None, None, {"a": {"ArrowLeft"}})  # type: ignore[arg-type]
+    got = box.take()
+    assert got is not None
+    assert [i[0] for i in got[0]] == ["s0", "s1"] and got[1] == {"a": {"ArrowLeft"}}
+    for k in range(5):  # the sender is away: 5 ticks into a 3-deep box
+        box.put(f"t{k}", None, "h-old" if k == 1 else None, {"b": {f"k{k}"}})  # type: ignore[arg-type]
+    assert box.dropped == 2
+    got = box.take()
+    assert got is not None
+    items, released = got
+    assert [i[0] for i in items] == ["t2", "t3", "t4"]
+    assert items[0][2] == "h-old"  # health of a dropped tick moves to the oldest kept one
+    assert released == {"b": {"k0", "k1", "k2", "k3", "k4"}}
+    done: list[object] = []
+    t = threading.Thread(target=lambda: done.append(box.take()))
+    t.start()
+    box.close()
+    t.join(5)
+    assert done == [None]
+    with pytest.raises(ValueError, match="depth"):
+        _Mailbox(depth=0)
