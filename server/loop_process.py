@@ -128,6 +128,10 @@ class _Mailbox:
             self._released = {}
             return items, released
 
+    @property
+    def depth(self) -> int:
+        return self._depth
+
     def close(self) -> None:
         with self._cv:
             self._closed = True
@@ -249,6 +253,13 @@ def _loop_main(
     finally:
         box.close()
         console.stop()
+        if box.dropped:
+            log.warning(
+                "%d ticks were dropped on the way to the web process (it fell more than %d "
+                "ticks behind)",
+                box.dropped,
+                box.depth,
+            )
 
 
 # --------------------------------------------------------------------------- web process
