@@ -302,7 +302,9 @@ def _read_json(path: Path) -> dict[str, Any]:
 def recorded_seconds(spec: RunSpec) -> float:
     """What training, calibrating and evaluating the run of ``spec`` took, from the
     records beside its outputs (0 for a step without a record)."""
-    metrics = _read_json(spec.run_dir / "metrics.json")
+    from models.checkpoint import METRICS_FILE
+
+    metrics = _read_json(spec.run_dir / METRICS_FILE)
     return (
         _seconds(metrics.get("seconds"), 0.0)
         + _seconds((metrics.get("calibration") or {}).get("seconds"), 0.0)
