@@ -36,6 +36,10 @@ STAGES = ("preprocess", "backbone", "head", "calibration", "total")
 # 1.7 ms BMLP (2.9 ms BGRU) + 0.7 ms calibration.
 PAPER_TOTAL_MS = {"bmlp": 16.4, "bgru": 17.6}
 HEAD_TARGET_MS = 1.5
+#: The project's per-frame budget for the whole path at the paper's 224×224 input on a
+#: 2-core CPU (docs/backbone.md); checked only at that size.
+BUDGET_SIZE = 224
+BUDGET_MS = {"bmlp": 6.0, "bgru": 6.5}
 
 
 def _cpu_name() -> str:
@@ -220,6 +224,10 @@ def bench_recognizer(
             "head_target_ms": HEAD_TARGET_MS,
             "head_ok": result["stages"]["head"]["p50"] <= HEAD_TARGET_MS,
         }
+        budget = BUDGET_MS.get(str(result.get("model", model)))
+        if budget is not None and int(result["size"]) == BUDGET_SIZE:
+            result["targets"]["budget_ms"] = budget
+            result["targets"]["within_budget"] = p50 <= budget
     return result
 
 
@@ -291,6 +299,11 @@ def format_recognizer(result: dict[str, Any]) -> str:
             f"{'beats' if t['beats_half'] else 'misses'}; head ≤ {t['head_target_ms']} ms: "
             f"{'yes' if t['head_ok'] else 'NO'}"
         )
+        if "budget_ms" in t:
+            lines.append(
+                f"per-frame budget at {BUDGET_SIZE} px (≤ {t['budget_ms']} ms): "
+                f"{'met' if t['within_budget'] else 'MISSED'}"
+            )
     if "missing" in result:
         lines.append(f"not timed: {result['missing']}")
     m = result["machine"]

@@ -167,6 +167,12 @@ def test_bench_recognizer_reports_every_stage(ckpt):
     assert set(res["stages"]) == set(STAGES)
     assert all(v["n"] == 3 and v["p95"] >= v["p50"] >= 0 for v in res["stages"].values())
     assert res["targets"]["paper_total_ms"] == 16.4 and res["backbone_id"]
+    assert "budget_ms" not in res["targets"]  # the budget is defined at 224 px only
+    at224 = bench_recognizer(
+        size=224, frames=2, warmup=1, model="bgru", backbone_path=ckpt, T=8, progress=False
+    )
+    t = at224["targets"]
+    assert t["budget_ms"] == 6.5 and t["within_budget"] == (at224["stages"]["total"]["p50"] <= 6.5)
 
 
 def test_bench_backbone_rows(ckpt):
