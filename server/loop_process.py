@@ -45,7 +45,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from core.errors import UserError
@@ -332,6 +332,7 @@ class LoopProcess(Listeners):
         self._reader: threading.Thread | None = None
         self._dead: str | None = None
         self._stopping = False
+        self._reaped_elsewhere = False
         self._started_at = time.monotonic()
         Listeners.__init__(self)  # in-process observers (server.backend.Listeners)
         self.viser_url: str | None = None
@@ -394,7 +395,7 @@ class LoopProcess(Listeners):
             with contextlib.suppress(OSError, ValueError):
                 self._send(("stop",))
             self._proc.join(self.STOP_WAIT_S)
-        if self._proc.is_alive() and self._proc.pid is not None:
+        if self.running and self._proc.pid is not None:
             log.warning(
                 "the control-loop process did not stop within %.0f s (%s); its threads' "
                 "stacks follow on stderr; terminating it",
@@ -404,17 +405,17 @@ class LoopProcess(Listeners):
             with contextlib.suppress(OSError):
                 os.kill(self._proc.pid, DUMP_SIGNAL)
             time.sleep(0.5)
-            self._proc.terminate()
+            if self.running:
+                self._proc.terminate()
             self._proc.join(self.TERM_WAIT_S)
-        if self._proc.is_alive() and self._proc.pid is not None:
-            # Stuck where SIGTERM cannot reach (seen twice in full test runs).
+        if self.running and self._proc.pid is not None:
             log.error(
                 "the control-loop process ignored SIGTERM (%s); killing it",
                 _process_state(self._proc.pid),
             )
             self._proc.kill()
             self._proc.join(self.KILL_WAIT_S)
-        if self._proc.is_alive() and self._proc.pid is not None:
+        if self.running and self._proc.pid is not None:
             log.error(
                 "the control-loop process outlived SIGKILL for %.0f s (%s)",
                 self.KILL_WAIT_S,
@@ -422,6 +423,28 @@ class LoopProcess(Listeners):
             )
         self._conn.close()
         self._inputs.close()
+
+    @property
+    def running(self) -> bool:
+        """Whether the loop process still runs.
+
+        ``Process.is_alive()`` learns of the exit from ``waitpid``; when something else in
+        this process collected the child's exit status first (seen in full test runs), it
+        says "alive" for ever, and signalling that pid could hit an unrelated process that
+        reuses it. The child's end of the sentinel pipe closes when it exits, whoever
+        reaps it, so that is asked too.
+        """
+        if not self._proc.is_alive():
+            return False
+        if wait([self._proc.sentinel], 0):
+            if not self._reaped_elsewhere:
+                self._reaped_elsewhere = True
+                log.warning(
+                    "the control-loop process has exited, but its exit status was "
+                    "collected elsewhere in this process (exit code unknown)"
+                )
+            return False
+        return True
 
     @property
     def loop_pid(self) -> int | None:

@@ -104,7 +104,7 @@ def test_stop_ends_the_loop_process(tmp_path: Any) -> None:
     # Gone after stop(), whatever it took. (Normally a clean exit, code 0; once in a full
     # test run the process outlived both the stop message and SIGTERM, and stop() now
     # kills it as a last resort.)
-    assert not proc.is_alive() and proc.exitcode is not None
+    assert not lp.running and proc.exitcode in (0, None)  # None: reaped elsewhere
 
 
 def test_a_dead_loop_process_shows_in_health_and_refuses_input(tmp_path: Any) -> None:
@@ -208,7 +208,7 @@ def test_a_loop_process_that_ignores_stop_and_sigterm_is_killed_and_diagnosed(
     lp.start()
     proc = lp._proc
     lp.stop()
-    assert not proc.is_alive() and proc.exitcode == -9  # SIGKILL
+    assert not lp.running and proc.exitcode in (-9, None)  # SIGKILL (None: reaped elsewhere)
     text = caplog.text
     assert "did not stop within 1 s (state " in text and "ignored SIGTERM (state " in text
     # the child's threads' stacks, from faulthandler on the dump signal
@@ -245,3 +245,55 @@ def test_the_tick_mailbox_keeps_a_short_fifo_and_never_blocks() -> None:
     assert done == [None]
     with pytest.raises(ValueError, match="depth"):
         _Mailbox(depth=0)
+
+
+def _exit_soon_after_ready(config: Any, require_model: bool, conn: Any, inputs: Any) -> None:
+    """Runs in the child instead of the control loop: reports ready, exits 0.3 s later."""
+    import time
+
+    settings = config.wire_settings().model_dump()
+    conn.send(
+        (
+            "ready",
+            {"class_names": [], "targets": [], "settings": settings, "demo": False, "model": None},
+        )
+    )
+    time.sleep(0.3)
+
+
+def test_a_loop_process_reaped_elsewhere_counts_as_stopped(
+    tmp_path: Any, caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Something else in the process collects the child's exit status first (as happened in
+    full test runs): waitpid then fails with ECHILD and is_alive() says "alive" for ever.
+    stop() must still see that the child is gone, at once, and must not signal its pid
+    (which another process may reuse)."""
+    import time
+    from multiprocessing.connection import wait
+
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = LoopProcess(config, require_model=False, child_main=_exit_soon_after_ready)
+    real_waitpid = os.waitpid
+    reaped_elsewhere: set[int] = set()
+
+    def waitpid(pid: int, flags: int) -> tuple[int, int]:
+        if pid in reaped_elsewhere:
+            raise ChildProcessError(10, "No child processes")
+        return real_waitpid(pid, flags)
+
+    monkeypatch.setattr(os, "waitpid", waitpid)
+    lp.start()
+    proc = lp._proc
+    assert proc.pid is not None
+    reaped_elsewhere.add(proc.pid)
+    assert wait([proc.sentinel], 10)  # the child has exited
+    assert proc.is_alive()  # ... but multiprocessing cannot tell
+    t0 = time.monotonic()
+    lp.stop()
+    assert time.monotonic() - t0 < 2.0
+    assert not lp.running
+    assert "collected elsewhere" in caplog.text and "SIGTERM" not in caplog.text
+    reaped_elsewhere.clear()
+    real_waitpid(proc.pid, 0)  # no zombie left behind
