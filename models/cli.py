@@ -320,9 +320,9 @@ def _register_predict(sub: Any) -> None:
 # --------------------------------------------------------------------------- evaluate
 def _evaluate(args: argparse.Namespace) -> int:
     from models.checkpoint import load_config
-    from models.evaluation import PROGRESS_BINS, progress_label
+    from models.evaluation import progress_rows
     from models.feature_set import load_feature_set
-    from models.metrics import accuracy, accuracy_by_progress, calibration_errors, trial_progress
+    from models.metrics import accuracy, calibration_errors, trial_progress
     from models.recognizer import load_recognizer
 
     config = load_config(args.run)
@@ -346,14 +346,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             trial = np.zeros(len(fs), np.int64)
             for k, idx in enumerate(fs.trials):
                 trial[idx] = k
-            acc_p, n_p = accuracy_by_progress(
-                ev.target, fs.targets, trial_progress(trial), defined & table1, PROGRESS_BINS
-            )
-            by_progress = {
-                progress_label(k): {"accuracy": float(acc_p[k]), "frames": int(n_p[k])}
-                for k in range(PROGRESS_BINS)
-                if n_p[k] > 0
-            }
+            got = progress_rows(ev.target, fs.targets, trial_progress(trial), defined & table1)
+            by_progress = {b: {"accuracy": a, "frames": n} for b, (a, n) in got.items()}
         rows.append(
             {
                 "split": split,

@@ -279,6 +279,19 @@ def progress_label(k: int, n_bins: int = PROGRESS_BINS) -> str:
     return f"{k / n_bins:.1f}-{(k + 1) / n_bins:.1f}"
 
 
+def progress_rows(
+    pred: NDArray[Any], target: NDArray[Any], progress: NDArray[Any], mask: NDArray[Any]
+) -> dict[str, tuple[float, int]]:
+    """``{bin: (accuracy, frames)}`` over the :data:`PROGRESS_BINS` bins of trial progress,
+    bins without (selected) frames left out."""
+    acc, counts = accuracy_by_progress(pred, target, progress, mask, PROGRESS_BINS)
+    return {
+        progress_label(k): (float(acc[k]), int(counts[k]))
+        for k in range(PROGRESS_BINS)
+        if counts[k] > 0
+    }
+
+
 def progress_block(
     per_model: Mapping[str, FrameResults], labels: Mapping[str, Any]
 ) -> dict[str, Any]:
@@ -288,16 +301,16 @@ def progress_block(
     target = np.asarray(labels["target"], dtype=np.int64)
     mask = accuracy_mask("GrTj", labels) & (target >= 0)
     progress = trial_progress(np.asarray(labels["trial"]))
-    frames: dict[str, int] = {}
-    acc_by_model: dict[str, dict[str, float]] = {}
-    for model in [m for m in MODELS if m in per_model]:
-        acc, counts = accuracy_by_progress(
-            per_model[model].pred, target, progress, mask, PROGRESS_BINS
-        )
-        keep = [k for k in range(PROGRESS_BINS) if counts[k] > 0]
-        frames = {progress_label(k): int(counts[k]) for k in keep}
-        acc_by_model[model] = {progress_label(k): float(acc[k]) for k in keep}
-    return {"frames": frames, "accuracy": acc_by_model}
+    rows = {
+        m: progress_rows(per_model[m].pred, target, progress, mask)
+        for m in MODELS
+        if m in per_model
+    }
+    frames = {b: n for b, (_, n) in next(iter(rows.values()), {}).items()}
+    return {
+        "frames": frames,
+        "accuracy": {m: {b: a for b, (a, _) in r.items()} for m, r in rows.items()},
+    }
 
 
 #: The Noisy set's artifact kinds, in report order (``none``: a clean frame of that set).

@@ -40,6 +40,7 @@ from models.experiment_units import (
     load_results,
     random_backbone,
     recorded_seconds,
+    recorded_split_seconds,
     render_split,
     train_run,
 )
@@ -271,7 +272,7 @@ def _headline(fr: FrameResults, calibrator: str) -> FrameResults:
 
 def finish_experiment(
     plan: ExperimentPlan,
-    unit_seconds: Mapping[str, Any] | None = None,
+    unit_results: Mapping[str, Any] | None = None,
     *,
     report_dir: Path | None = None,
     calibrator: str = "calnet",
@@ -279,8 +280,9 @@ def finish_experiment(
     """Read the per-frame results of ``plan``'s runs and write metrics.json, the figures
     and report.html into ``report_dir`` (default: the experiment's folder).
 
-    ``calibrator`` picks the headline confidence (:data:`CALIBRATORS`); ``unit_seconds``
-    the executor's results (seconds per unit key), summed per stage into ``run.seconds``.
+    ``calibrator`` picks the headline confidence (:data:`CALIBRATORS`). ``unit_results``
+    (the executor's, by unit key) are not needed: ``run.seconds`` comes from the records
+    the units keep beside their outputs (:func:`_stage_seconds`).
     """
     from models.report import write_report
     from sim import scene
@@ -333,7 +335,7 @@ def finish_experiment(
     out = Path(report_dir) if report_dir is not None else plan.work
     out.mkdir(parents=True, exist_ok=True)
     figs = make_figures(out, results, labels_by_set, metrics)
-    timings = _stage_seconds(plan, unit_seconds or {})
+    timings = _stage_seconds(plan)
     timings["report"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - plan.started
     metrics["run"]["seconds"] = {k: round(v, 1) for k, v in timings.items()}
@@ -341,23 +343,17 @@ def finish_experiment(
     return metrics
 
 
-def _stage_seconds(plan: ExperimentPlan, unit_seconds: Mapping[str, Any]) -> dict[str, float]:
-    """Seconds per stage, whenever the work was done: a resumed run plans no unit for a
-    complete split or run, so the dataset and models stages sum the records kept beside
-    the outputs (the manifest; each run's metrics.json and evaluate.json)."""
-    from sim.dataset import read_manifest
-
+def _stage_seconds(plan: ExperimentPlan) -> dict[str, float]:
+    """Seconds per stage, whenever its work was done: what the records beside the outputs
+    say (the dataset manifest, the feature cache, each run's metrics.json and
+    evaluate.json), so a resumed run, which plans no unit for complete work, still
+    reports what every stage cost."""
     out = {"dataset": 0.0, "features": 0.0, "models": 0.0}
-    for u in plan.units:
-        got = unit_seconds.get(u.key)
-        if u.kind == "features" and isinstance(got, int | float):
-            out["features"] += float(got)
-    out["models"] = sum(recorded_seconds(spec) for spec in plan.specs)
-    splits = read_manifest(plan.data_root).get("splits") or {}
     for split in NEEDED_SPLITS:
-        got = (splits.get(split) or {}).get("seconds")
-        if isinstance(got, int | float):
-            out["dataset"] += float(got)
+        rendered, extracted = recorded_split_seconds(plan.data_root, split, plan.backbone.id)
+        out["dataset"] += rendered
+        out["features"] += extracted
+    out["models"] = sum(recorded_seconds(spec) for spec in plan.specs)
     return out
 
 

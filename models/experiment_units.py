@@ -3,10 +3,10 @@
 Each unit is a plain function of picklable arguments that reads its inputs from, and
 writes its output to, the experiment's folders, and does nothing when that output is
 already there and valid (so a re-run resumes, and a retried task computes nothing twice).
-Each returns the seconds its output took to make: measured when it makes it, read back
-from the record kept beside the output when it was already there (0 for outputs made
-before such records existed), so a resumed experiment still reports what every stage
-cost:
+Each returns the seconds it spent; what making an output took is kept beside it (the
+dataset manifest, the feature cache, the run's metrics.json, ``evaluate.json``) and read
+back by :func:`recorded_split_seconds` and :func:`recorded_seconds`, so a resumed
+experiment still reports what every stage cost (0 for outputs older than those records):
 
 ==================  ================================================  ==================
 unit                output                                            after
@@ -56,6 +56,7 @@ __all__ = [
     "extract_split",
     "load_results",
     "recorded_seconds",
+    "recorded_split_seconds",
     "render_split",
     "train_run",
 ]
@@ -306,25 +307,35 @@ def recorded_seconds(spec: RunSpec) -> float:
 
     metrics = _read_json(spec.run_dir / METRICS_FILE)
     return (
-        _seconds(metrics.get("seconds"), 0.0)
-        + _seconds((metrics.get("calibration") or {}).get("seconds"), 0.0)
-        + _seconds(_read_json(spec.result_dir / EVALUATE_RECORD).get("seconds"), 0.0)
+        _seconds(metrics.get("seconds"))
+        + _seconds((metrics.get("calibration") or {}).get("seconds"))
+        + _seconds(_read_json(spec.result_dir / EVALUATE_RECORD).get("seconds"))
     )
 
 
-def _seconds(recorded: Any, fallback: float) -> float:
-    """A recorded duration when there is a valid one, else ``fallback``."""
+def recorded_split_seconds(data_root: Path, split: str, backbone_id: str) -> tuple[float, float]:
+    """What rendering ``split`` and extracting its features with ``backbone_id`` took, from
+    the manifest and the feature cache (0 for a step without a record)."""
+    from models.features import cache_paths
+    from sim.dataset import read_manifest
+
+    entry = (read_manifest(data_root).get("splits") or {}).get(split) or {}
+    meta = _read_json(cache_paths(data_root, split, backbone_id)[1])
+    return _seconds(entry.get("seconds")), _seconds(meta.get("seconds"))
+
+
+def _seconds(recorded: Any) -> float:
+    """A recorded duration, or 0 when there is no valid one."""
     if isinstance(recorded, int | float) and not isinstance(recorded, bool) and recorded >= 0:
         return float(recorded)
-    return float(fallback)
+    return 0.0
 
 
 def render_split(
     data_root: Path, dataset_preset: str, seed: int, split: str, workers: int, progress: bool
 ) -> float:
-    """Render one dataset split (kept when complete); returns the seconds rendering it
-    took (the manifest's record)."""
-    from sim.dataset import generate, read_manifest
+    """Render one dataset split (kept when complete); returns the seconds it took."""
+    from sim.dataset import generate
     from sim.presets import get_preset
 
     t0 = time.perf_counter()
@@ -336,21 +347,16 @@ def render_split(
         progress=progress,
         workers=workers,
     )
-    recorded = ((read_manifest(data_root).get("splits") or {}).get(split) or {}).get("seconds")
-    return _seconds(recorded, time.perf_counter() - t0)
+    return time.perf_counter() - t0
 
 
 def extract_split(data_root: Path, split: str, backbone: BackboneRef, progress: bool) -> float:
-    """The backbone features of one split, into the feature cache; returns the seconds
-    extracting them took (the cache's record)."""
-    from models.features import cache_paths, extract_features
+    """The backbone features of one split, into the feature cache; returns the seconds."""
+    from models.features import extract_features
 
     t0 = time.perf_counter()
-    bb = LazyBackbone(backbone)
-    extract_features(data_root, split, bb, progress=progress)
-    return _seconds(
-        _read_json(cache_paths(data_root, split, bb.id)[1]).get("seconds"), time.perf_counter() - t0
-    )
+    extract_features(data_root, split, LazyBackbone(backbone), progress=progress)
+    return time.perf_counter() - t0
 
 
 @dataclass(frozen=True)
@@ -423,8 +429,8 @@ def train_run(spec: RunSpec) -> float:
     class_names = _class_names()
     kind = spec.model.lower()
     try:
-        kept = load_run(spec.run_dir, expect_kind=kind, expect_classes=class_names)
-        return _seconds(kept.metrics.get("seconds"), 0.0)
+        load_run(spec.run_dir, expect_kind=kind, expect_classes=class_names)
+        return time.perf_counter() - t0
     except CheckpointError:
         pass
     with _one_thread():
@@ -466,8 +472,8 @@ def calibrate_run(spec: RunSpec) -> float:
 
     t0 = time.perf_counter()
     try:
-        kept = load_run(spec.run_dir, require_calibrator=True)
-        return _seconds((kept.metrics.get("calibration") or {}).get("seconds"), 0.0)
+        load_run(spec.run_dir, require_calibrator=True)
+        return time.perf_counter() - t0
     except CheckpointError:
         run = load_run(spec.run_dir)
     p = spec.preset
@@ -509,7 +515,7 @@ def evaluate_run(spec: RunSpec) -> float:
     paths = spec.result_paths()
     record = spec.result_dir / EVALUATE_RECORD
     if all(load_results(path) is not None for path in paths.values()):
-        return _seconds(_read_json(record).get("seconds"), 0.0)
+        return time.perf_counter() - t0
     p = spec.preset
     bayesian = spec.bayesian
     with _one_thread():
