@@ -175,6 +175,17 @@ def test_a_loop_process_that_dies_at_start_is_a_clear_error(tmp_path: Any) -> No
         lp.start()
 
 
+def _send_ready(config: Any, conn: Any) -> None:
+    """What a loop process reports once it runs (no model, no targets)."""
+    settings = config.wire_settings().model_dump()
+    conn.send(
+        (
+            "ready",
+            {"class_names": [], "targets": [], "settings": settings, "demo": False, "model": None},
+        )
+    )
+
+
 def _hang_after_ready(config: Any, require_model: bool, conn: Any, inputs: Any) -> None:
     """Runs in the child instead of the control loop: reports ready, then ignores the stop
     message and SIGTERM (as a loop stuck in a driver would)."""
@@ -186,13 +197,7 @@ def _hang_after_ready(config: Any, require_model: bool, conn: Any, inputs: Any) 
 
     faulthandler.register(DUMP_SIGNAL, all_threads=True)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    settings = config.wire_settings().model_dump()
-    conn.send(
-        (
-            "ready",
-            {"class_names": [], "targets": [], "settings": settings, "demo": False, "model": None},
-        )
-    )
+    _send_ready(config, conn)
     while True:
         time.sleep(0.05)
 
@@ -251,13 +256,7 @@ def _exit_soon_after_ready(config: Any, require_model: bool, conn: Any, inputs: 
     """Runs in the child instead of the control loop: reports ready, exits 0.3 s later."""
     import time
 
-    settings = config.wire_settings().model_dump()
-    conn.send(
-        (
-            "ready",
-            {"class_names": [], "targets": [], "settings": settings, "demo": False, "model": None},
-        )
-    )
+    _send_ready(config, conn)
     time.sleep(0.3)
 
 
