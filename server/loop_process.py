@@ -391,7 +391,7 @@ class LoopProcess(Listeners):
                 v.stop()
             except Exception:
                 log.exception("stopping %r failed", v)
-        if self._proc.is_alive():
+        if self.running:
             with contextlib.suppress(OSError, ValueError):
                 self._send(("stop",))
             self._proc.join(self.STOP_WAIT_S)
