@@ -8,7 +8,8 @@ Two implementations of the same computation:
   preallocated buffers for streaming. No Python loop over T: the frame's first-layer
   activation is computed once, broadcast against T mask rows, and every later layer is one
   matrix product over all T rows (the softmax and log σ² layers are fused into one product).
-  Agrees with the reference path to ``FAST_PATH_ATOL`` (float32 rounding; tested).
+  Agrees with the reference path to ``FAST_PATH_ATOL`` + ``FAST_PATH_RTOL``·|x| (float32
+  rounding; tested).
 
 Dropout masks are drawn from a NumPy ``Generator`` seeded with ``(seed, trial index)`` at the
 start of each trial. ``Generator.random`` yields the same stream whether it is asked for one
@@ -38,8 +39,12 @@ from models.uncertainty import softmax
 
 log = logging.getLogger(__name__)
 
-# |fast − reference| bound on logits / log σ² with float32 weights (tested in tests/models).
+# |fast − reference| ≤ FAST_PATH_ATOL + FAST_PATH_RTOL·|reference| on probabilities, logits,
+# log σ² and the measures made from them, with float32 weights (tested in tests/models). The
+# relative part matters for the data uncertainty, a sum of σ² that reaches hundreds on an
+# untrained head: there float32 rounding alone is ~1e-6 relative, whatever the CPU's SIMD width.
 FAST_PATH_ATOL = 1e-4
+FAST_PATH_RTOL = 1e-5
 
 
 @functools.cache
@@ -235,7 +240,7 @@ class MCSampler:
 
     ``start_trial(i)`` seeds the masks with ``(seed, i)``; ``step(x)`` returns the per-sample
     probabilities (T, C) and log σ² (T,) of one frame; ``run_trial(xs)`` does a whole
-    trial at once and equals stepping through it (to ``FAST_PATH_ATOL``).
+    trial at once and equals stepping through it (to ``FAST_PATH_ATOL`` + ``FAST_PATH_RTOL``·|x|).
     """
 
     def __init__(self, head: Head, *, T: int = 100, seed: int = 0) -> None:

@@ -15,7 +15,7 @@ Masks are seeded with ``(seed, trial index)``, where the trial index counts ``re
 calls (the first trial is 0; a ``step`` before any ``reset`` starts trial 0). Offline
 evaluation (:meth:`BayesianRecognizer.evaluate_trials`) numbers the trials of a split
 0, 1, 2, … in the order given, so it equals a fresh recognizer that is ``reset()`` before
-each trial and stepped through its frames (to ``models.mc.FAST_PATH_ATOL``; tested).
+each trial and stepped through its frames (to ``models.mc.FAST_PATH_ATOL`` and ``FAST_PATH_RTOL``; tested).
 """
 
 from __future__ import annotations

@@ -117,7 +117,7 @@ def test_onnx_graph_cached_and_reused(ckpt, tmp_path):
     np.testing.assert_array_equal(a.features(f), b.features(f))
     cached[0].write_bytes(b"damaged")  # a broken cache entry is replaced, not fatal
     c = Backbone.load(ckpt, runtime="onnx", threads=1)
-    np.testing.assert_allclose(c.features(f), a.features(f), atol=FEATURE_ATOL)
+    np.testing.assert_allclose(c.features(f), a.features(f), atol=FEATURE_ATOL, rtol=FEATURE_RTOL)
 
 
 def test_timed_features_and_batching(ckpt):
@@ -126,7 +126,9 @@ def test_timed_features_and_batching(ckpt):
     f, t = bb.timed_features(frames)
     assert f.shape == (70, 1280)
     assert set(t) == {"preprocess", "backbone"} and all(v >= 0 for v in t.values())
-    np.testing.assert_allclose(bb.features(frames[65:]), f[65:], atol=FEATURE_ATOL)
+    np.testing.assert_allclose(
+        bb.features(frames[65:]), f[65:], atol=FEATURE_ATOL, rtol=FEATURE_RTOL
+    )
 
 
 @pytest.mark.parametrize(

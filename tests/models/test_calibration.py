@@ -46,6 +46,7 @@ def test_fit_learns_that_low_entropy_means_correct() -> None:
         FastCalibrator(cal)(u[:50]),
         cal(torch.as_tensor(u[:50], dtype=torch.float32)).detach().numpy(),
         atol=1e-5,
+        rtol=1e-5,
     )
 
 

@@ -165,7 +165,7 @@ def test_cli_extract_on_a_dataset_folder(tmp_path, monkeypatch, capsys):
     assert "train: 5 × 1280" in out and "val: 3 × 1280" in out
     bb = Backbone.load(ck, runtime="torch")
     cached = np.load(root / "features" / bb.id / "train.npy")
-    np.testing.assert_allclose(cached, bb.features(frames), atol=1e-5)
+    np.testing.assert_allclose(cached, bb.features(frames), atol=1e-5, rtol=1e-5)
     # Bad input: a folder that is not a dataset.
     assert main(["features", "extract", "--data", str(tmp_path / "nope")]) == 2
 

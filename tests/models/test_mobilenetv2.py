@@ -63,7 +63,7 @@ def test_shapes_and_pooled_features():
         logits = net(x)
     assert fmap.shape == (3, FEATURE_DIM, 3, 3)
     assert pooled.shape == (3, FEATURE_DIM)
-    assert torch.allclose(pooled, fmap.mean(dim=(2, 3)), atol=1e-6)
+    assert torch.allclose(pooled, fmap.mean(dim=(2, 3)), atol=1e-6, rtol=1e-5)
     assert logits.shape == (3, 5)
 
 

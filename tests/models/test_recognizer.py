@@ -11,7 +11,7 @@ from models.catalog import HEAD_KINDS
 from models.checkpoint import CheckpointError, RunConfig, save_calibrator, save_run
 from models.estimate import Estimate, Recognizer
 from models.heads import HeadSpec, build_head
-from models.mc import FAST_PATH_ATOL, MCSampler, draw_masks, reference_samples
+from models.mc import FAST_PATH_ATOL, FAST_PATH_RTOL, MCSampler, draw_masks, reference_samples
 from models.recognizer import load_recognizer
 from models.uncertainty import softmax
 
@@ -75,12 +75,12 @@ def test_streaming_equals_batch(tmp_path: Path, kind: str) -> None:
     for idx in trials:
         rec.reset()
         rows += [rec.step_features(feats[i]) for i in idx]
-    tol = FAST_PATH_ATOL
-    np.testing.assert_allclose([e.probs for e in rows], batch.probs, atol=tol)
-    np.testing.assert_allclose([e.entropy for e in rows], batch.entropy, atol=tol)
-    np.testing.assert_allclose([e.mutual_info for e in rows], batch.mutual_info, atol=tol)
-    np.testing.assert_allclose([e.data_uncertainty for e in rows], batch.data_uncertainty, atol=tol)
-    np.testing.assert_allclose([e.p_calibrated for e in rows], batch.p_calibrated, atol=tol)
+    tol = {"atol": FAST_PATH_ATOL, "rtol": FAST_PATH_RTOL}
+    np.testing.assert_allclose([e.probs for e in rows], batch.probs, **tol)
+    np.testing.assert_allclose([e.entropy for e in rows], batch.entropy, **tol)
+    np.testing.assert_allclose([e.mutual_info for e in rows], batch.mutual_info, **tol)
+    np.testing.assert_allclose([e.data_uncertainty for e in rows], batch.data_uncertainty, **tol)
+    np.testing.assert_allclose([e.p_calibrated for e in rows], batch.p_calibrated, **tol)
     assert [e.target for e in rows] == batch.target.tolist()
 
 
@@ -97,10 +97,11 @@ def test_fast_path_equals_torch_reference(kind: str) -> None:
     if spec.bayesian:
         masks = draw_masks(rng, spec, (25,) if spec.recurrent else (len(feats), 25))
     ref_logits, ref_lv = reference_samples(head, feats, masks)
-    np.testing.assert_allclose(fast_p, softmax(ref_logits.astype(np.float64)), atol=FAST_PATH_ATOL)
+    tol = {"atol": FAST_PATH_ATOL, "rtol": FAST_PATH_RTOL}
+    np.testing.assert_allclose(fast_p, softmax(ref_logits.astype(np.float64)), **tol)
     if spec.bayesian:
         assert fast_lv is not None and ref_lv is not None
-        np.testing.assert_allclose(fast_lv, ref_lv, atol=FAST_PATH_ATOL)
+        np.testing.assert_allclose(fast_lv, ref_lv, **tol)
     else:
         assert fast_lv is None
 
