@@ -49,7 +49,7 @@ $(VENV)/.stamp: pyproject.toml requirements.lock
 web: $(VENV)/.stamp
 	@if [ -f web/package.json ]; then $(MAKE) --no-print-directory web/dist/.stamp; fi
 
-web/dist/.stamp: web/package.json web/package-lock.json $(shell find web/src web/index.html web/*.html web/vite.config.* web/tsconfig*.json -type f 2>/dev/null) $(wildcard server/protocol.py)
+web/dist/.stamp: web/package.json web/package-lock.json $(shell find web/src web/index.html web/*.html web/vite.config.* web/tsconfig*.json -type f 2>/dev/null) $(wildcard server/wire/protocol.py)
 	cd web && npm ci --no-audit --no-fund --loglevel=error
 	cd web && npm run build
 	touch $@

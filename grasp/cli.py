@@ -27,14 +27,14 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 # Modules that contribute subcommands, in the order they appear in --help.
 REGISTRARS: tuple[str, ...] = (
     "sim.cli",
-    "models.cli",
-    "models.cli_backbone",
-    "models.cli_experiment",
+    "models.cli.heads",
+    "models.cli.backbone",
+    "models.cli.experiment",
     "hardware.cli",
-    "server.cli",
-    "server.cli_study",
-    "server.cli_users",
-    "server.recording.cli",
+    "server.cli.console",
+    "server.cli.study",
+    "server.cli.users",
+    "server.cli.recording",
 )
 
 log = logging.getLogger("grasp")

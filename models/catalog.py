@@ -1,7 +1,8 @@
 """What the models package offers, by name and by file, for the command line to list before
-anything heavy is loaded: the recognition head kinds (:mod:`models.heads` builds them), the
-extra inputs a head can take (:mod:`models.train`), the backbone architectures
-(:mod:`models.weights`) and the shipped checkpoint files. This module imports no model code."""
+anything heavy is loaded: the recognition head kinds (:mod:`models.inference.heads` builds
+them), the extra inputs a head can take (:mod:`models.training.train`), the backbone
+architectures (:mod:`models.backbone.weights`) and the shipped checkpoint files. This module
+imports no model code."""
 
 from __future__ import annotations
 
@@ -32,7 +33,7 @@ EXTRA_INPUTS: tuple[str, ...] = ("velocity",)
 
 ARCH = "mobilenet_v2"  # the architecture of version-1 files and of plain imports
 LITE0 = "efficientnet_lite0"
-#: Backbone architectures (``models.weights.ARCHS`` says how to build each).
+#: Backbone architectures (``models.backbone.weights.ARCHS`` says how to build each).
 BACKBONE_ARCHS: tuple[str, ...] = (ARCH, LITE0)
 
 CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"

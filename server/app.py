@@ -1,8 +1,8 @@
 """The FastAPI application factory and a uvicorn runner for a background thread.
 
-The app is a thin shell around a :class:`~server.backend.ConsoleBackend` (``server.console.Console``
-in the product, small fakes in tests): routes read the backend through the
-``ConsoleDep`` dependency and never touch devices themselves.
+The app is a thin shell around a :class:`~server.backend.ConsoleBackend`
+(``server.runtime.console.Console`` in the product, small fakes in tests): routes read the
+backend through the ``ConsoleDep`` dependency and never touch devices themselves.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from server.auth.lease import LeaseState
 from server.auth.service import Auth
 from server.auth.web import install_one_time_login
 from server.backend import ConsoleBackend
-from server.protocol import (
+from server.wire.protocol import (
     PROTOCOL_VERSION,
     ReleaseAll,
 )

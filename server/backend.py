@@ -1,7 +1,7 @@
 """The seam between the web layer and the running console: what the routes need.
 
-Implemented by :class:`server.console.Console` (loop in this process),
-:class:`server.loop_process.LoopProcess` (loop in its own process) and small fakes in
+Implemented by :class:`server.runtime.console.Console` (loop in this process),
+:class:`server.runtime.loop_process.LoopProcess` (loop in its own process) and small fakes in
 tests. The routes depend on this module, never on ``server.app``.
 """
 
@@ -11,7 +11,8 @@ import logging
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any, Protocol
 
-from server.protocol import (
+from server.runtime.telemetry import Snapshot, TelemetryHub
+from server.wire.protocol import (
     PROTOCOL_VERSION,
     AnyControl,
     ControlAck,
@@ -22,7 +23,6 @@ from server.protocol import (
     TargetInfo,
     ViewPreset,
 )
-from server.telemetry import Snapshot, TelemetryHub
 
 log = logging.getLogger(__name__)
 

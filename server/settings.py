@@ -41,8 +41,8 @@ from pydantic_settings import (
 
 from core.errors import UserError
 from server.control.devices import DevicesConfig
-from server.protocol import Settings as WireSettings
-from server.vocabulary import (
+from server.wire.protocol import Settings as WireSettings
+from server.wire.vocabulary import (
     DWELL_FRAMES,
     HEARTBEAT_TIMEOUT_S,
     HYSTERESIS,

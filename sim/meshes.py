@@ -1,6 +1,6 @@
 """Triangle meshes of the scene description's parts, for the 3-D views (Viser).
 
-The simulator's viewer (sim/viewer.py) and the console's 3-D view (server/viser_view.py)
+The simulator's viewer (sim/viewer.py) and the console's 3-D view (server/view3d/viser_view.py)
 both draw the scene from sim/scene.py through these functions.
 """
 

@@ -1,10 +1,7 @@
 """Authentication, roles, the control lease and the audit log.
 
 :class:`~server.auth.service.Auth` bundles them for one database; the FastAPI
-dependencies are in :mod:`server.auth.deps`. See docs/security.md.
+dependencies are in :mod:`server.auth.deps`. See docs/security.md. This package's
+``__init__`` imports nothing, so that :mod:`server.auth.roles` stays light enough for the
+command tree's help.
 """
-
-from server.auth.lease import ControlLease, LeaseState
-from server.auth.service import Auth, Principal
-
-__all__ = ["Auth", "ControlLease", "LeaseState", "Principal"]

@@ -10,8 +10,8 @@ from typing import Any
 
 from sqlalchemy import func, select
 
-from server.db import Database
-from server.db_models import AuditEntry
+from server.db.engine import Database
+from server.db.tables import AuditEntry
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ import datetime as dt
 from sqlalchemy import DateTime, Float, Integer, String
 from sqlalchemy.orm import Mapped, mapped_column
 
-from server.db_models import Base, utcnow
+from server.db.tables import Base, utcnow
 
 
 class AuthSecret(Base):

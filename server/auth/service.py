@@ -11,6 +11,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
@@ -21,7 +22,10 @@ from server.auth.lease import CONTROL_ROLES, ControlLease, LeaseState
 from server.auth.models import AuthSecret, RevokedSession
 from server.auth.tokens import SESSION_TTL_S, OneTimeTokens, SessionClaims, TokenSigner
 from server.auth.users import UserStore, check_role, check_username
-from server.db import Database, open_database
+from server.db.engine import Database, open_database
+
+if TYPE_CHECKING:
+    from server.settings import ConsoleConfig
 
 log = logging.getLogger(__name__)
 
@@ -335,3 +339,13 @@ class Auth:
     # -- lease -------------------------------------------------------------------------
     def _lease_changed(self, action: str, by: str, state: LeaseState) -> None:
         self.audit.write(action, by, holder=state.holder, pending=state.pending)
+
+
+def open_auth(config: ConsoleConfig) -> Auth:
+    """The console's :class:`Auth` on ``config.database_url`` (the default SQLite folder is
+    created on first use)."""
+    from server.settings import DEFAULT_DATABASE, DEFAULT_DATABASE_URL
+
+    if config.database_url == DEFAULT_DATABASE_URL:
+        DEFAULT_DATABASE.parent.mkdir(parents=True, exist_ok=True)
+    return Auth.open(config.database_url)

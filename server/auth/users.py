@@ -12,9 +12,9 @@ from sqlalchemy.exc import IntegrityError
 
 from core.errors import UserError
 from server.auth.passwords import check_password_policy, hash_password, verify_password
-from server.db import Database
-from server.db_models import User
-from server.roles import ROLES
+from server.auth.roles import ROLES
+from server.db.engine import Database
+from server.db.tables import User
 
 USERNAME_RE = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,63}$")
 #: Password checks running at once (each Argon2 verification takes 64 MiB of memory):

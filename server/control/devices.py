@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from hardware.config import CameraConfig, MaestroConfig, SimArmConfig
-from server.vocabulary import GRASP_ANGLE_DEG
+from server.wire.vocabulary import GRASP_ANGLE_DEG
 
 if TYPE_CHECKING:  # the drivers import OpenCV, MuJoCo and pyserial: only when building
     from hardware.base import Camera, ServoBus

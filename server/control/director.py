@@ -2,7 +2,7 @@
 ``scripted_run`` / ``stop_run`` requests into human-like reaches of the simulated arm
 (``sim.trajectories.human_trial``) while the recognizer runs on its forearm camera.
 
-Needs no HTTP: :class:`~server.console.Console` owns one when the arm is simulated.
+Needs no HTTP: :class:`~server.runtime.console.Console` owns one when the arm is simulated.
 """
 
 from __future__ import annotations
@@ -16,8 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from server.protocol import Reach, ScriptedRun, SelectTarget, StopRun, TargetInfo
-from server.telemetry import NO_REACH
+from server.wire.protocol import NO_REACH, Reach, ScriptedRun, SelectTarget, StopRun, TargetInfo
 
 log = logging.getLogger(__name__)
 

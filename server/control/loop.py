@@ -27,7 +27,7 @@ from typing import Any
 
 from core.frame import Frame
 from hardware.base import ArmState, Camera, ServoBus, ServoCommand
-from models.estimate import Estimate, Recognizer
+from models.inference.estimate import Estimate, Recognizer
 from server.control.cycle_timer import CycleTimer
 from server.control.wrist import AutonomyStatus, InputEvent, WristControlUnit
 

@@ -47,8 +47,8 @@ from typing import Literal
 
 from core.errors import UserError
 from hardware.base import ServoCommand
-from models.estimate import Estimate
-from server.vocabulary import (
+from models.inference.estimate import Estimate
+from server.wire.vocabulary import (
     DWELL_FRAMES,
     GRASP_ANGLE_DEG,
     HEARTBEAT_TIMEOUT_S,
@@ -133,7 +133,7 @@ class WristConfig:
     dwell_frames: int = 1
 
     def validate(self) -> None:
-        """Refuse values outside the ranges of ``server.vocabulary`` (the same ones the
+        """Refuse values outside the ranges of ``server.wire.vocabulary`` (the same ones the
         console configuration and the settings API use)."""
         if not isinstance(self.dwell_frames, int):
             raise WristConfigError(f"dwell_frames must be an integer, got {self.dwell_frames!r}")

@@ -7,7 +7,7 @@ Everything the console itself knows goes on JSON channels with a JSON schema eac
 Foxglove's plot and raw-message panels read them too. docs/recording.md lists every
 channel with its rate; :data:`CHANNELS` is that list in code (a test checks they agree).
 
-The builders here are pure functions of a published :class:`~server.telemetry.Snapshot`
+The builders here are pure functions of a published :class:`~server.runtime.telemetry.Snapshot`
 (or an event) and run on the recording's writer thread, never on the control loop.
 """
 
@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from models.estimate import Estimate
-from server.telemetry import Snapshot
+from models.inference.estimate import Estimate
+from server.runtime.telemetry import Snapshot
 
 #: Log times are wall-clock nanoseconds (what Foxglove shows); the console's ticks carry
 #: the monotonic clock, so a recording converts with one offset taken when it starts.

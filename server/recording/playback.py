@@ -24,7 +24,12 @@ from hardware.base import ArmState, ServoCommand
 from server.backend import Listeners
 from server.control.loop import Tick
 from server.control.wrist import AutonomyState, AutonomyStatus
-from server.protocol import (
+from server.recording.channels import estimate_from_message
+from server.recording.reader import messages, read_records
+from server.recording.replay import decode_image
+from server.runtime.telemetry import Snapshot, TelemetryHub, snapshot_hub
+from server.wire.protocol import (
+    NO_REACH,
     PROTOCOL_VERSION,
     AnyControl,
     ControlAck,
@@ -35,10 +40,6 @@ from server.protocol import (
     SettingsUpdate,
     TargetInfo,
 )
-from server.recording.channels import estimate_from_message
-from server.recording.reader import messages, read_records
-from server.recording.replay import decode_image
-from server.telemetry import NO_REACH, Snapshot, TelemetryHub, snapshot_hub
 
 log = logging.getLogger(__name__)
 

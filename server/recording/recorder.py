@@ -1,7 +1,7 @@
 """Console recording: which file is being written and what goes into it.
 
-:class:`ConsoleRecording` hangs off a console backend (``server.console.Console`` or
-``server.loop_process.LoopProcess``): its tick listener and input listener only queue
+:class:`ConsoleRecording` hangs off a console backend (``server.runtime.console.Console`` or
+``server.runtime.loop_process.LoopProcess``): its tick listener and input listener only queue
 (:meth:`McapWriter.put` never blocks), the writer thread does the rest. It records
 
 * each study session, always, into ``session-<id>-<UTC time>.mcap`` (a resumed session
@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from server.recording.writer import McapWriter, WriterStats
-from server.telemetry import Snapshot
+from server.runtime.telemetry import Snapshot
 
 log = logging.getLogger(__name__)
 

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from core.errors import UserError
 from core.frame import Frame
-from models.estimate import Estimate
+from models.inference.estimate import Estimate
 from server.control.wrist import AutonomyState, WristConfig, WristControlUnit
 from server.recording.channels import estimate_from_message
 from server.recording.reader import messages, read_records
@@ -112,8 +112,8 @@ class Recalibrator:
     """Recorded estimates with the p̂ of another calibration network (``--calibrator``)."""
 
     def __init__(self, run_dir: Path, recorded_model: str | None) -> None:
-        from models.calibration import FastCalibrator
-        from models.checkpoint import CheckpointError, load_run
+        from models.inference.calibration import FastCalibrator
+        from models.inference.checkpoint import CheckpointError, load_run
 
         try:
             run = load_run(Path(run_dir), require_calibrator=True)
@@ -170,7 +170,7 @@ def replay(
             raise UserError(f"{path} holds no estimates to recalibrate")
     elif recognizer is None:
         assert run_dir is not None
-        from models.recognizer import load_recognizer
+        from models.inference.recognizer import load_recognizer
 
         if not Path(run_dir).is_dir():
             raise UserError(f"no trained model in {run_dir}; pass a run folder of grasp train")

@@ -17,7 +17,7 @@ log = logging.getLogger(__name__)
 def serve_playback(path: Path, config: Any, *, speed: float) -> int:
     """Play ``path`` at ``speed`` behind the console's web app until interrupted."""
     from server.app import ServerThread, create_app
-    from server.cli import open_auth
+    from server.auth.service import open_auth
     from server.recording.playback import PlaybackBackend
 
     backend = PlaybackBackend(

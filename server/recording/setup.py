@@ -12,9 +12,9 @@ log = logging.getLogger(__name__)
 
 
 def _pose_of(console: Any) -> Any:
-    if hasattr(console, "forearm_pose"):  # server.loop_process.LoopProcess
+    if hasattr(console, "forearm_pose"):  # server.runtime.loop_process.LoopProcess
         return console.forearm_pose
-    director = getattr(console, "director", None)  # server.console.Console
+    director = getattr(console, "director", None)  # server.runtime.console.Console
     return director.forearm_pose if director is not None else None
 
 

@@ -39,7 +39,7 @@ from foxglove.messages import (
 )
 
 from server.recording import channels as ch
-from server.telemetry import Snapshot, encode_jpeg
+from server.runtime.telemetry import Snapshot, encode_jpeg
 
 log = logging.getLogger(__name__)
 

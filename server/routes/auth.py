@@ -21,9 +21,9 @@ from server.auth.deps import (
     client_address,
 )
 from server.auth.lease import CONTROL_ROLES, LeaseError, LeaseState
+from server.auth.roles import Role
 from server.auth.service import LoginRefused, Principal
-from server.protocol import MAX_INT
-from server.roles import Role
+from server.wire.protocol import MAX_INT
 
 router = APIRouter(prefix="/api", tags=["auth"])
 
@@ -66,7 +66,7 @@ class AuditItem(BaseModel):
     detail: dict[str, Any] | None
 
 
-#: The models of these routes that the browser uses (``server.tsgen`` generates them).
+#: The models of these routes that the browser uses (``server.wire.tsgen`` generates them).
 API_MODELS: tuple[type[BaseModel], ...] = (
     LoginRequest,
     Me,

@@ -16,14 +16,14 @@ from pydantic import ValidationError
 from server.auth.deps import AuthDep, SessionCheck, WsController
 from server.auth.service import Auth
 from server.backend import ConsoleBackend
-from server.protocol import (
+from server.routes.deps import ConsoleDep
+from server.wire.protocol import (
     MAX_CONTROL_MESSAGE,
     AnyControl,
     ControlAck,
     ReleaseAll,
     parse_control,
 )
-from server.routes.deps import ConsoleDep
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["control"])

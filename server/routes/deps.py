@@ -8,7 +8,7 @@ from fastapi import Depends, Path
 from starlette.requests import HTTPConnection
 
 from server.backend import ConsoleBackend
-from server.protocol import MAX_INT
+from server.wire.protocol import MAX_INT
 
 
 def get_console(conn: HTTPConnection) -> ConsoleBackend:

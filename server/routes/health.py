@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from server.auth.deps import CurrentUser
-from server.protocol import Health
 from server.routes.deps import ConsoleDep
+from server.wire.protocol import Health
 
 router = APIRouter(prefix="/api", tags=["health"])
 

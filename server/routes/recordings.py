@@ -99,7 +99,7 @@ class RecordingTimeline(BaseModel):
     marks: list[StudyMark]
 
 
-#: Models the browser uses (``server/tsgen.py`` generates their TypeScript types).
+#: Models the browser uses (``server/wire/tsgen.py`` generates their TypeScript types).
 API_MODELS: tuple[type[BaseModel], ...] = (
     RecordingState,
     EstimateSeries,

@@ -7,8 +7,8 @@ from fastapi.concurrency import run_in_threadpool
 
 from core.errors import UserError
 from server.auth.deps import AuthDep, CurrentUser, Writer
-from server.protocol import Settings, SettingsUpdate
 from server.routes.deps import ConsoleDep
+from server.wire.protocol import Settings, SettingsUpdate
 
 router = APIRouter(prefix="/api", tags=["settings"])
 

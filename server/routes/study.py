@@ -119,7 +119,7 @@ async def _switch_mode(request: Request, mode: schemas.Mode) -> None:
     console: Any = getattr(request.app.state, "console", None)
     if console is None or not hasattr(console, "update_settings"):
         return
-    from server.protocol import SettingsUpdate
+    from server.wire.protocol import SettingsUpdate
 
     if console.get_settings().mode != mode:
         await console.update_settings(SettingsUpdate(mode=mode))

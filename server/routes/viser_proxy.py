@@ -4,7 +4,7 @@ Viser itself listens on loopback only (a private port nobody else should use) an
 no login and no Origin check. This router proxies its page (``GET /viser/...``) and its
 WebSocket (``/viser``) for logged-in users: the session is checked as on the console's
 own sockets (re-checked while open), a cookie from another Origin is refused, and the
-share-link request of viser's client is disabled in :mod:`server.viser_view`.
+share-link request of viser's client is disabled in :mod:`server.view3d.viser_view`.
 
 The upstream address comes from the backend's ``viser_upstream`` (``None``: no 3-D
 view, 404 / close 4404).

@@ -38,7 +38,7 @@ from sqlalchemy import Connection, func, select, text
 from sqlalchemy.orm import Session
 
 from core.errors import UserError
-from server.db import Database
+from server.db.engine import Database
 from server.study.models import SessionEvent
 
 log = logging.getLogger(__name__)

@@ -30,7 +30,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
-from server.db_models import Base, utcnow
+from server.db.tables import Base, utcnow
 
 #: Session states (see the module docstring).
 SESSION_STATES: tuple[str, ...] = (

@@ -35,7 +35,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -45,8 +45,26 @@ from server.study.protocol import (
     Mode,
 )
 
-if TYPE_CHECKING:
-    from server.study.simulate import Simulation
+
+class World(Protocol):
+    """What the participant acts in: the simulated study's clock, arm, control loop and
+    keys (:class:`server.study.simulate.Simulation` is the one; this module does not import
+    it, so that the participant's behaviour reads on its own)."""
+
+    rng: np.random.Generator
+    cfg: Any  # SimConfig: participant, rate_hz, idle_hz, manual_rate_deg_s
+    clock: Any  # .now, simulated seconds
+    recognizer: Any
+    loop: Any  # the ControlLoop
+    unit: Any  # the WristControlUnit
+    arm: Any  # the SimArm
+    gripper_s: float
+
+    def key(self, kind: str, key: str) -> None: ...
+    def heartbeat(self) -> None: ...
+    def tick(self, dt: float | None = None) -> None: ...
+    def arm_wrist(self) -> float: ...
+    def reach(self, column: int, *, far: bool, speed: float) -> Any: ...
 
 
 SEAT = 1  # the participant sits at the centre of the row
@@ -128,7 +146,7 @@ class ActionLog:
 class _Session:
     """Runs one session's six actions on the loop; the participant presses keys."""
 
-    def __init__(self, sim: Simulation, mode: Mode, actions: list[Action], speed: float) -> None:
+    def __init__(self, sim: World, mode: Mode, actions: list[Action], speed: float) -> None:
         self.sim = sim
         self.mode = mode
         self.actions = actions

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from server.vocabulary import MODES, Mode
+from server.wire.vocabulary import MODES, Mode
 
 N_COLUMNS = 3
 ACTIONS_PER_SESSION = 2 * N_COLUMNS

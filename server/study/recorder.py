@@ -1,7 +1,7 @@
 """Records the running console into the study session: the bridge between the
 control loop and :class:`server.study.service.StudyService`.
 
-:class:`ConsoleRecorder` is attached to a :class:`server.console.Console` through its
+:class:`ConsoleRecorder` is attached to a :class:`server.runtime.console.Console` through its
 ``tick_listeners`` (loop thread) and ``control_listeners`` (web-server thread). It turns
 ticks into events and hands them to :meth:`StudyService.record`, which only queues
 (the writer thread commits), so the loop is never blocked. While no session runs
@@ -27,9 +27,9 @@ from __future__ import annotations
 import logging
 from typing import Any, Protocol
 
-from server.protocol import AnyControl
+from server.runtime.telemetry import Snapshot
 from server.study.service import StudyService
-from server.telemetry import Snapshot
+from server.wire.protocol import AnyControl
 
 log = logging.getLogger(__name__)
 

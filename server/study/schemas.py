@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.vocabulary import Mode
+from server.wire.vocabulary import Mode
 
 SessionStatus = Literal["scheduled", "running", "completed", "incomplete", "interrupted", "redone"]
 
@@ -150,7 +150,7 @@ class Results(BaseModel):
     overall_improvement_pct: float | None
 
 
-#: The models of the study API that the browser uses (``server.tsgen`` generates them).
+#: The models of the study API that the browser uses (``server.wire.tsgen`` generates them).
 API_MODELS: tuple[type[BaseModel], ...] = (
     ParticipantCreate,
     ParticipantUpdate,

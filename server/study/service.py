@@ -50,8 +50,8 @@ from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
 from core.errors import UserError
-from server.db import Database
-from server.db_models import utcnow
+from server.db.engine import Database
+from server.db.tables import utcnow
 from server.study import schemas
 from server.study.consoles import ConsoleLease, session_owner
 from server.study.events import (

@@ -3,7 +3,7 @@
 ``grasp study simulate --participants N --out DIR`` runs every participant's 24-session
 schedule (:mod:`server.study.protocol`) under shared and manual control and writes the
 Table III analogue. This module is the harness; the participant's behaviour is in
-:mod:`server.study.participant` and the command line in :mod:`server.cli_study`. Nothing
+:mod:`server.study.participant` and the command line in :mod:`server.cli.study`. Nothing
 is a constant: every session time is the sum of what happened in the simulation, on a
 simulated clock:
 
@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from core.errors import UserError
-from models.estimate import Recognizer
+from models.inference.estimate import Recognizer
 from server.study.participant import SEAT, ParticipantModel, _Session
 from server.study.protocol import (
     OBJECTS,
@@ -47,7 +47,7 @@ from server.study.protocol import (
     Action,
     Mode,
 )
-from server.vocabulary import Key
+from server.wire.vocabulary import Key
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +130,7 @@ class Simulation:
     study service of one simulated study."""
 
     def __init__(self, cfg: SimConfig, recognizer: Recognizer, out: Path) -> None:
-        from server.db import open_database, sqlite_url
+        from server.db.engine import open_database, sqlite_url
         from server.study.recorder import ConsoleRecorder
         from server.study.service import StudyService
 
@@ -196,7 +196,7 @@ class Simulation:
     def begin_session(self, mode: Mode, permutation: tuple[int, int, int]) -> None:
         from server.control.loop import ControlLoop
         from server.control.wrist import WristConfig, WristControlUnit
-        from server.telemetry import Snapshot
+        from server.runtime.telemetry import Snapshot
 
         self.arm = self._arm_for(permutation)
         self.gripper_s = float(self.arm.config.gripper_time_s)
@@ -238,7 +238,7 @@ class Simulation:
 
     def key(self, kind: str, key: str) -> None:
         from server.control.wrist import InputEvent
-        from server.protocol import KeyDown, KeyUp
+        from server.wire.protocol import KeyDown, KeyUp
 
         k: Key = "space" if key == "space" else ("left" if key == "left" else "right")
         down = kind == "keydown"
@@ -362,7 +362,7 @@ def resolve_recognizer(
     run: Path | None, checkpoints: Path, model: str, mc_samples: int, backbone: Path | None
 ) -> tuple[Recognizer, str]:
     """The recognizer of ``run``, else the shipped one; ``UserError`` when neither exists."""
-    from models.recognizer import load_recognizer
+    from models.inference.recognizer import load_recognizer
 
     if run is not None:
         run_dir = Path(run)
@@ -380,8 +380,8 @@ def resolve_recognizer(
             )
     bb = None
     if backbone is not None:
-        from models.backbone import Backbone
-        from models.checkpoint import load_run
+        from models.backbone.extractor import Backbone
+        from models.inference.checkpoint import load_run
 
         cfg = load_run(run_dir).config
         bb = Backbone.load(backbone, input_size=cfg.input_size)

@@ -21,7 +21,7 @@ from typing import Any, TypeVar
 
 from sqlalchemy.orm import Session
 
-from server.db import Database
+from server.db.engine import Database
 
 log = logging.getLogger(__name__)
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from core.frame import Frame
 from hardware.base import ArmState, ServoCommand
-from models.estimate import Estimate
-from server.telemetry import Snapshot
+from models.inference.estimate import Estimate
+from server.runtime.telemetry import Snapshot
 
 CLASS_NAMES = ("cup", "bottle", "box")
 

@@ -14,12 +14,12 @@ import pytest
 from core.errors import UserError
 from core.frame import Frame
 from hardware.base import ArmState, Camera, ServoBus, ServoCommand
-from models.estimate import Estimate
+from models.inference.estimate import Estimate
 from server.app import ServerThread, create_app
-from server.auth import Auth
-from server.console import Console
-from server.protocol import TargetInfo
+from server.auth.service import Auth
+from server.runtime.console import Console
 from server.settings import ConsoleConfig
+from server.wire.protocol import TargetInfo
 from tests.server.auth.helpers import bearer, login_token, make_auth
 
 TARGETS = [

@@ -6,7 +6,7 @@ import numpy as np
 
 from core.frame import Frame
 from hardware.base import ArmState, Camera, DeviceError, ServoBus, ServoCommand
-from models.estimate import Estimate
+from models.inference.estimate import Estimate
 
 
 class FakeClock:

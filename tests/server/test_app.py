@@ -1,6 +1,6 @@
 import pytest
 
-from server.protocol import Health, Settings
+from server.wire.protocol import Health, Settings
 
 
 def test_health_reports_loop_and_devices(serve) -> None:  # type: ignore[no-untyped-def]

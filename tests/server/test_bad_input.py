@@ -11,9 +11,9 @@ import httpx
 import pytest
 from websockets.asyncio.client import connect
 
-from server.protocol import ControlAck
 from server.routes.study import attach_study
 from server.study.service import StudyService
+from server.wire.protocol import ControlAck
 from tests.server.auth.helpers import bearer, login_token
 
 HUGE = "99999999999999999999"

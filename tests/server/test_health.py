@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from core.frame import Frame
-from server.console import Console
+from server.runtime.console import Console
 from server.settings import ConsoleConfig
 from tests.server.conftest import TARGETS, FakeBus, FakeCamera, FakeRecognizer
 

@@ -15,7 +15,7 @@ from websockets.exceptions import ConnectionClosed
 
 from server.app import ServerThread, create_app
 from server.auth.deps import COOKIE
-from server.viser_view import ViserView
+from server.view3d.viser_view import ViserView
 from tests.server.auth.helpers import login_token, make_auth
 from tests.server.conftest import make_console
 

@@ -10,7 +10,7 @@ from urllib.parse import urlparse
 
 from websockets.asyncio.client import ClientConnection, connect
 
-from server.protocol import ControlAck, HelloMessage, TelemetryMessage
+from server.wire.protocol import ControlAck, HelloMessage, TelemetryMessage
 
 
 async def _telemetry(conn: ClientConnection) -> TelemetryMessage:

@@ -1,5 +1,5 @@
 """Deterministic stand-ins for the devices and the recognizer, for driving the real
-console (``server.console.Console`` behind ``server.app.create_app``) from a browser
+console (``server.runtime.console.Console`` behind ``server.app.create_app``) from a browser
 without MuJoCo or trained models.
 
 * :class:`SyntheticCamera` draws a small moving scene on every read.
@@ -23,9 +23,9 @@ import numpy as np
 
 from core.frame import Frame
 from hardware.base import ArmState, Camera, ServoBus, ServoCommand
-from models.estimate import Estimate
-from server.protocol import TargetInfo
-from server.viser_view import CAMERA_PRESETS
+from models.inference.estimate import Estimate
+from server.view3d.viser_view import CAMERA_PRESETS
+from server.wire.protocol import TargetInfo
 
 TARGETS = [
     TargetInfo(index=0, name="mug", grasp_angle_deg=-60.0),

@@ -20,15 +20,15 @@ import httpx
 
 from core.errors import UserError
 from server.app import ServerThread, create_app
-from server.auth import Auth
-from server.console import Console
-from server.db import open_database, sqlite_url
-from server.protocol import KeyDown, KeyUp
+from server.auth.service import Auth
+from server.db.engine import open_database, sqlite_url
 from server.routes.study import attach_study
+from server.runtime.console import Console
+from server.runtime.telemetry import Snapshot
 from server.settings import ConsoleConfig
 from server.study.schemas import ParticipantCreate
 from server.study.service import StudyService
-from server.telemetry import Snapshot
+from server.wire.protocol import KeyDown, KeyUp
 from tests.web.stand_ins import (
     TARGETS,
     DemoArm,

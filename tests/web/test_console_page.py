@@ -15,10 +15,10 @@ import pytest
 
 from core.errors import UserError
 from server.app import ServerThread, create_app
-from server.auth import Auth
-from server.console import Console
-from server.protocol import AnyControl, ControlAck
+from server.auth.service import Auth
+from server.runtime.console import Console
 from server.settings import ConsoleConfig
+from server.wire.protocol import AnyControl, ControlAck
 from tests.server.auth.helpers import bearer, browser_login, login_token, make_auth
 from tests.web.stand_ins import (
     TARGETS,

@@ -303,7 +303,7 @@ def test_autonomy_log_and_plain_words(page: Any, base_url: str, served: Served) 
 def test_view_presets_move_this_viewers_camera(page: Any, base_url: str, served: Served) -> None:
     from playwright.sync_api import expect
 
-    from server.viser_view import CAMERA_PRESETS
+    from server.view3d.viser_view import CAMERA_PRESETS
 
     open_console(page, base_url)
     frame = tid(page, "viser-frame")
@@ -355,7 +355,7 @@ def test_a_key_the_server_released_is_logged_and_shown(
     key as held."""
     from playwright.sync_api import expect
 
-    from server.protocol import ReleaseAll
+    from server.wire.protocol import ReleaseAll
 
     open_console(page, base_url)
     page.keyboard.down("ArrowRight")

@@ -16,7 +16,7 @@ import pytest
 
 from core.errors import UserError
 from core.frame import Frame
-from models.estimate import Estimate
+from models.inference.estimate import Estimate
 from tests.server.auth.helpers import browser_login, login_token, make_auth
 
 pytestmark = pytest.mark.e2e
@@ -73,8 +73,8 @@ def sim_console(web_dist: Path, db_dir: Path) -> Iterator[tuple[Any, str, str]]:
     except ImportError as e:  # the simulated arm is part of the product; say what broke
         pytest.fail(f"simulated arm unavailable: {e}")
     from server.app import ServerThread, create_app
-    from server.console import Console
     from server.control.director import default_targets
+    from server.runtime.console import Console
     from server.settings import ConsoleConfig
 
     sim_cfg = SimArmConfig(width=96, height=96, permutation=(3, 1, 0, 2))

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from server.db import open_database, sqlite_url
+from server.db.engine import open_database, sqlite_url
 from server.study.schemas import ParticipantCreate
 from server.study.service import StudyService
 from tests.web.study_app import (

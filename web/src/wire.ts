@@ -1,5 +1,5 @@
 // The single place that maps the backend's wire messages (types generated from
-// server/protocol.py into ./generated/protocol) onto what the panels show, and builds
+// server/wire/protocol.py into ./generated/protocol) onto what the panels show, and builds
 // the messages the page sends. Rendering code only sees the view types below.
 
 import type {
@@ -18,7 +18,7 @@ import type {
 import { LIMITS, MODEL_NAMES, PROTOCOL_VERSION } from "./generated/protocol";
 
 export type { AutonomyStateName, HelloMessage, Key, Mode, ModelName, Settings, SettingsUpdate, TargetInfo };
-// Model names and setting ranges come from server/vocabulary.py through the generator.
+// Model names and setting ranges come from server/wire/vocabulary.py through the generator.
 export { LIMITS, MODEL_NAMES, PROTOCOL_VERSION };
 
 export interface TelemetryView {

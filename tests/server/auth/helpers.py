@@ -12,9 +12,9 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from server.auth import Auth
 from server.auth.deps import COOKIE
-from server.db import open_database, sqlite_url
+from server.auth.service import Auth
+from server.db.engine import open_database, sqlite_url
 
 #: username → (role, password) of the accounts every test database holds.
 ACCOUNTS: dict[str, tuple[str, str]] = {

@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 from grasp.cli import build_parser, main
-from server.auth import Auth
+from server.auth.service import Auth
 
 
 def _db(tmp_path: Path) -> str:

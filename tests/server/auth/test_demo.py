@@ -16,7 +16,7 @@ from server.auth.service import Auth
 def test_demo_prints_a_one_time_login_url(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    from server import assembly as console_mod
+    from server.runtime import assembly as console_mod
     from tests.server.conftest import make_console
 
     console, _ = make_console()

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from server.auth import Auth
-from server.db import sqlite_url
+from server.auth.service import Auth
+from server.db.engine import sqlite_url
 from tests.server.auth.helpers import ACCOUNTS, make_auth
 
 

@@ -12,7 +12,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from server.auth.deps import COOKIE
-from server.protocol import ControlAck
+from server.wire.protocol import ControlAck
 from tests.server.auth.helpers import ACCOUNTS, bearer, login_token
 
 REST = [

@@ -9,8 +9,7 @@ from typing import Any
 
 import pytest
 
-from server.auth import Auth
-from server.auth.service import ADDRESS_FAILURES, THROTTLE_FAILURES, LoginRefused
+from server.auth.service import ADDRESS_FAILURES, THROTTLE_FAILURES, Auth, LoginRefused
 from tests.server.auth.helpers import ACCOUNTS, make_auth
 
 

@@ -12,15 +12,15 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from server.assembly import build_console
-from server.protocol import KeyDown, KeyUp, ScriptedRun, SettingsUpdate
 from server.recording.channels import CHANNELS
 from server.recording.reader import messages, summary
 from server.recording.setup import build_recording
+from server.runtime.assembly import build_console
+from server.runtime.telemetry import Snapshot
 from server.settings import load_config
 from server.study.schemas import ParticipantCreate
 from server.study.service import StudyService
-from server.telemetry import Snapshot
+from server.wire.protocol import KeyDown, KeyUp, ScriptedRun, SettingsUpdate
 from tests.server.auth.helpers import make_auth
 
 REPO = Path(__file__).resolve().parents[3]

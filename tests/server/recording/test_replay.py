@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 
 from grasp.cli import main
-from server.assembly import build_console
-from server.protocol import ScriptedRun
 from server.recording.replay import replay
 from server.recording.setup import build_recording
+from server.runtime.assembly import build_console
+from server.runtime.telemetry import Snapshot
 from server.settings import load_config
-from server.telemetry import Snapshot
+from server.wire.protocol import ScriptedRun
 
 REPO = Path(__file__).resolve().parents[3]
 CHECKPOINTS = REPO / "models" / "checkpoints"
@@ -97,7 +97,7 @@ def test_calibrator_replay_rescores_the_recorded_estimates(tmp_path: Path) -> No
     import torch
 
     from core.errors import UserError
-    from models.checkpoint import load_run, save_calibrator
+    from models.inference.checkpoint import load_run, save_calibrator
 
     path = record_run(tmp_path, model="bgru", targets=[1], camera="jpeg")
     same = replay(path, None, calibrator=CHECKPOINTS / "bgru")

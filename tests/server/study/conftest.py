@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 from sqlalchemy.engine import make_url
 
-from server.auth import Auth
-from server.db import Database, open_database, sqlite_url
+from server.auth.service import Auth
+from server.db.engine import Database, open_database, sqlite_url
 from server.study.service import StudyService
 from tests.server.study import pgserver
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from fastapi.testclient import TestClient
 
 from server.app import create_app
-from server.db import Database
+from server.db.engine import Database
 from server.routes.study import attach_study
 from server.study.service import StudyService
 from tests.server.conftest import make_console

@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 
 from core.errors import UserError
-from server.db import Database, open_database, sqlite_url
+from server.db.engine import Database, open_database, sqlite_url
 from server.study.schemas import ParticipantCreate
 from server.study.service import Conflict, StudyService
 from tests.server.study.conftest import events_on_disk
@@ -242,8 +242,8 @@ def test_grasp_serve_on_postgresql_holds_a_console_lease(
     import signal
 
     from grasp.cli import main
-    from server import assembly as console_mod
-    from server.db import current_revision, head_revision
+    from server.db.engine import current_revision, head_revision
+    from server.runtime import assembly as console_mod
     from tests.server.conftest import make_console
 
     console, _ = make_console()

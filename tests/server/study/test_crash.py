@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from server.db import open_database, sqlite_url
+from server.db.engine import open_database, sqlite_url
 from tests.server.study.conftest import USERS, add_users, events_on_disk
 from tests.server.study.pgserver import PgServer
 

@@ -10,8 +10,8 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import select, text
 
 from core.errors import UserError
-from server.db import current_revision, head_revision, open_database, sqlite_url
-from server.db_models import AuditEntry, Base, User
+from server.db.engine import current_revision, head_revision, open_database, sqlite_url
+from server.db.tables import AuditEntry, Base, User
 
 
 def test_fresh_database_upgrades_to_head(tmp_path: Path) -> None:
@@ -68,7 +68,7 @@ def test_migrations_render_for_postgresql() -> None:
 
     from alembic import command
 
-    from server.db import alembic_config
+    from server.db.engine import alembic_config
 
     buf = io.StringIO()
     command.upgrade(alembic_config("postgresql://u@localhost/db", output=buf), "head", sql=True)
@@ -119,7 +119,7 @@ def test_postgresql_reopen_keeps_rows_and_checks_roles(pg_url: str) -> None:
 def test_postgresql_downgrade_to_base_and_upgrade_again(pg_url: str) -> None:
     from alembic import command
 
-    from server.db import alembic_config
+    from server.db.engine import alembic_config
 
     db = open_database(pg_url)
     try:
@@ -149,7 +149,7 @@ def test_upgrade_times_completed_sessions_by_their_sixth_mark(tmp_path: Path) ->
     """A database written before session time was the sixth mark: its completed
     sessions get ``stop_s`` = the old time and ``duration_s`` = the sixth mark; one
     stopped with fewer marks becomes incomplete (out of the results)."""
-    from server.db import make_engine, upgrade
+    from server.db.engine import make_engine, upgrade
 
     url = sqlite_url(tmp_path / "old.db")
     engine = make_engine(url)

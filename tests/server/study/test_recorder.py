@@ -3,10 +3,10 @@ into the running session, throttled, and nothing while no session runs."""
 
 from __future__ import annotations
 
-from server.protocol import Heartbeat, KeyDown, KeyUp
 from server.study.recorder import ConsoleRecorder
 from server.study.schemas import ParticipantCreate
 from server.study.service import StudyService
+from server.wire.protocol import Heartbeat, KeyDown, KeyUp
 from tests.server.conftest import make_console
 from tests.server.study.conftest import FakeClock
 

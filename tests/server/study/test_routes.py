@@ -9,8 +9,8 @@ from collections.abc import Iterator
 import pytest
 from fastapi.testclient import TestClient
 
-from server.cli_study import study_app
-from server.db import Database
+from server.cli.study import study_app
+from server.db.engine import Database
 from server.study.service import StudyService
 from tests.server.study.conftest import USERS, FakeClock, add_users
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from server.db import Database, open_database
+from server.db.engine import Database, open_database
 from server.study.protocol import participant_schedule, session_actions
 from server.study.schemas import ParticipantCreate
 from server.study.service import Conflict, NotFound, StudyService

@@ -14,11 +14,11 @@ import torch
 
 from core.errors import UserError
 from core.frame import Frame
-from models.calibration import Calibrator
-from models.checkpoint import RunConfig, save_calibrator, save_run
-from models.estimate import Estimate
-from models.heads import HeadSpec, build_head
-from models.recognizer import load_recognizer
+from models.inference.calibration import Calibrator
+from models.inference.checkpoint import RunConfig, save_calibrator, save_run
+from models.inference.estimate import Estimate
+from models.inference.heads import HeadSpec, build_head
+from models.inference.recognizer import load_recognizer
 from server.study.simulate import SimConfig, Simulation, resolve_recognizer, simulate_study
 
 D = 12

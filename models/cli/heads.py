@@ -1,0 +1,430 @@
+"""``grasp train``, ``grasp calibrate`` and ``grasp predict``: the recognition heads."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from core.cliargs import HelpFormatter, add_seed, positive_int
+from core.errors import UserError
+from models.catalog import EXTRA_INPUTS, HEAD_KINDS
+
+log = logging.getLogger(__name__)
+
+
+def _load_backbone(path: Path | None, input_size: int | None = None) -> Any:
+    from models.backbone.extractor import Backbone
+
+    return Backbone.load(path, input_size=input_size)
+
+
+def _check_data(root: Path) -> None:
+    if not Path(root).is_dir():
+        raise UserError(
+            f"dataset folder {root} does not exist; make one with "
+            f"`grasp sim dataset --preset tiny --out {root}`"
+        )
+
+
+# ------------------------------------------------------------------------------ train
+def _train(args: argparse.Namespace) -> int:
+    from core.atomic import atomic_dir, prepare_output_dir
+    from models.inference.checkpoint import RunConfig, save_run
+    from models.inference.feature_set import load_feature_set
+    from models.inference.recognizer import BayesianRecognizer
+    from models.training.train import TrainConfig, train_head
+
+    out = prepare_output_dir(args.out, overwrite=args.overwrite)
+    _check_data(args.data)
+    extra = tuple(dict.fromkeys(args.extra or ()))
+    backbone = _load_backbone(args.backbone, args.input_size)
+    t0 = time.perf_counter()
+    train = load_feature_set(args.data, args.train_split, backbone=backbone, extra=extra)
+    val = load_feature_set(args.data, args.val_split, backbone=backbone, extra=extra)
+    for name, fs in ((args.train_split, train), (args.val_split, val)):
+        if (fs.targets < 0).any():
+            raise UserError(
+                f"split {name!r} has frames of undefined targets (label -1); train and "
+                "validate on splits of defined targets only"
+            )
+    names = train.class_names or tuple(f"target{i}" for i in range(int(train.targets.max()) + 1))
+    cfg = TrainConfig(
+        model=args.model,
+        epochs=args.epochs,
+        patience=args.patience,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+    )
+    log.info(
+        "training %s on %d frames / %d trials (val %d frames), %d inputs",
+        args.model,
+        len(train),
+        len(train.trials),
+        len(val),
+        train.dim,
+    )
+    result = train_head(cfg, train, val, num_classes=len(names))
+    config = RunConfig(
+        head=result.head.spec,
+        class_names=names,
+        feature_dim=int(backbone.feature_dim),
+        backbone_id=str(backbone.id),
+        input_size=int(backbone.input_size),
+        extra=extra,
+        extra_dim=train.extra_dim,
+        T=args.T,
+        seed=args.seed,
+        train={
+            **cfg.to_dict(),
+            "data": str(args.data),
+            "train_split": args.train_split,
+            "val_split": args.val_split,
+        },
+    )
+    # The validation split scored the way the recognizer runs (T MC samples).
+    from models.inference.checkpoint import Run
+
+    rec = BayesianRecognizer(
+        Run(dir=out, config=config, head=result.head),
+        T=args.T,
+        seed=args.seed,
+        warn_uncalibrated=False,
+    )
+    ev = rec.evaluate_split(val, progress=True)
+    defined = val.targets >= 0
+    correct = ev.target == val.targets
+    mc: dict[str, float] = {"val_accuracy": float(correct[defined].mean())}
+    if val.evident is not None and (val.evident & defined).any():
+        sel = val.evident & defined
+        mc["val_accuracy_evident"] = float(correct[sel].mean())
+    if config.head.bayesian:
+        mc.update(_data_uncertainty_stats(ev.data_uncertainty, val.evident))
+    metrics = {
+        "best_epoch": result.best_epoch,
+        "epochs_run": len(result.history),
+        "best": result.best,
+        "mc": {**mc, "T": rec.T, "seed": args.seed},
+        "frames": {"train": len(train), "val": len(val)},
+        "train_seconds": round(time.perf_counter() - t0, 1),
+        "history": result.history,
+    }
+    with atomic_dir(out) as tmp:
+        save_run(tmp, config, result.head, metrics=metrics)
+    line = ", ".join(f"{k} {v:.3f}" for k, v in mc.items())
+    print(f"wrote {out}: {args.model}, best epoch {result.best_epoch}, {line} (T={rec.T})")
+    return 0
+
+
+# Below this mean σ² on the validation frames the aleatoric head has collapsed: it no
+# longer tells noisy or ambiguous frames from clean ones (docs/recognition.md).
+COLLAPSED_SIGMA2 = 1e-3
+
+
+def _data_uncertainty_stats(du: np.ndarray, evident: np.ndarray | None) -> dict[str, float]:
+    """Mean σ² on the validation frames (all, evident, the rest); warns on a collapse."""
+    out = {"val_data_uncertainty": float(np.mean(du))}
+    if evident is not None and evident.any() and (~evident).any():
+        out["val_data_uncertainty_evident"] = float(np.mean(du[evident]))
+        out["val_data_uncertainty_other"] = float(np.mean(du[~evident]))
+    if out["val_data_uncertainty"] < COLLAPSED_SIGMA2:
+        log.warning(
+            "the data uncertainty has collapsed (mean σ² %.2g on the validation frames): the "
+            "head has fitted its training frames so closely that the aleatoric unit carries "
+            "little signal; try fewer --epochs or a smaller --patience (docs/recognition.md)",
+            out["val_data_uncertainty"],
+        )
+    return out
+
+
+def _register_train(sub: Any) -> None:
+    p = sub.add_parser(
+        "train",
+        formatter_class=HelpFormatter,
+        help="train a recognition head on cached backbone features",
+        description=(
+            "Train a BMLP / BGRU (Bayesian, MC dropout + aleatoric head) or MLP / GRU\n"
+            "baseline on the backbone features of a dataset made by `grasp sim dataset`.\n"
+            "Features are extracted once with the default backbone and cached; training\n"
+            "stops early when the validation loss stops improving. RUN gets config.json,\n"
+            "head.pt and metrics.json.\n\n"
+            "examples:\n"
+            "  grasp train --model bmlp --data data/tiny --out runs/bmlp\n"
+            "  grasp train --model bgru --data data/quick --out runs/bgru --epochs 50 --seed 1\n"
+            "  grasp train --model bmlp --data data/quick --out runs/bmlp-vel --extra velocity\n"
+        ),
+    )
+    p.add_argument("--model", choices=HEAD_KINDS, required=True, help="head kind")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder")
+    p.add_argument("--out", type=Path, required=True, help="run folder to write")
+    p.add_argument("--epochs", type=positive_int, default=100, help="most epochs")
+    p.add_argument("--patience", type=positive_int, default=10, help="early-stopping patience")
+    p.add_argument(
+        "--batch-size", type=positive_int, default=64, help="frames (or trials) per batch"
+    )
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
+    add_seed(p, help="training and MC-mask seed")
+    p.add_argument("--T", type=positive_int, default=100, help="MC-dropout samples at inference")
+    p.add_argument("--train-split", default="train", help="split to train on")
+    p.add_argument("--val-split", default="val", help="split for early stopping")
+    p.add_argument(
+        "--extra",
+        action="append",
+        choices=EXTRA_INPUTS,
+        help="extra input appended to the image features (repeatable)",
+    )
+    p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
+    p.add_argument("--input-size", type=int, default=None, help="backbone input size")
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty RUN")
+    p.set_defaults(func=_train)
+
+
+# -------------------------------------------------------------------------- calibrate
+def _calibrate(args: argparse.Namespace) -> int:
+    from models.inference.calibration import fit_calibrator
+    from models.inference.checkpoint import load_config, save_calibrator
+    from models.inference.feature_set import load_feature_set
+    from models.inference.recognizer import load_recognizer
+
+    config = load_config(args.run)
+    if not config.head.bayesian:
+        raise UserError(
+            f"run {args.run} is a {config.kind} baseline: its confidence is the max softmax; "
+            "calibrate a bmlp or bgru run"
+        )
+    _check_data(args.data)
+    backbone = _load_backbone(args.backbone, config.input_size)
+    T = args.T or config.T
+    rec = load_recognizer(args.run, backbone=backbone, T=T, seed=args.seed)
+    fs = load_feature_set(args.data, args.split, backbone=backbone, extra=config.extra)
+    ev = rec.evaluate_split(fs, progress=True)
+    correct = ev.target == fs.targets
+    cal, report = fit_calibrator(
+        ev.uncertainties(),
+        correct,
+        raw_confidence=ev.confidence,
+        epochs=args.epochs,
+        seed=args.seed,
+        progress=True,
+    )
+    save_calibrator(
+        args.run, cal, {**report.to_dict(), "split": args.split, "T": T, "seed": args.seed}
+    )
+    print(
+        f"wrote {Path(args.run) / 'calibrator.pt'}: {report.n_frames} {args.split} frames, "
+        f"accuracy {report.accuracy:.3f}, ECE {report.ece_raw:.4f} (max p*) -> "
+        f"{report.ece_calibrated:.4f} (calibrated)"
+    )
+    return 0
+
+
+def _register_calibrate(sub: Any) -> None:
+    p = sub.add_parser(
+        "calibrate",
+        formatter_class=HelpFormatter,
+        help="fit the calibration network of a trained run",
+        description=(
+            "Run the trained head with T MC-dropout samples over the validation split,\n"
+            "label each frame 1 (prediction right) or 0 (wrong) and fit the 3-32-64-1\n"
+            "calibration network from (entropy, mutual information, data uncertainty)\n"
+            "with binary cross-entropy. Saves calibrator.pt in RUN.\n\n"
+            "examples:\n"
+            "  grasp calibrate --run runs/bmlp --data data/tiny\n"
+            "  grasp calibrate --run runs/bgru --data data/quick --split val --T 50\n"
+        ),
+    )
+    p.add_argument("--run", type=Path, required=True, help="run folder from grasp train")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder")
+    p.add_argument("--split", default="val", help="split to fit on")
+    p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
+    add_seed(p, help="MC-mask and fitting seed")
+    p.add_argument("--epochs", type=positive_int, default=200, help="most epochs")
+    p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
+    p.set_defaults(func=_calibrate)
+
+
+# ---------------------------------------------------------------------------- predict
+def _read_image(path: Path) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            return np.asarray(im.convert("RGB"), dtype=np.uint8)
+    except FileNotFoundError:
+        raise UserError(f"image {path} does not exist") from None
+    except (UnidentifiedImageError, OSError) as e:
+        raise UserError(f"{path} is not a readable image ({e})") from e
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from core.frame import Frame
+    from models.inference.checkpoint import load_config
+    from models.inference.recognizer import load_recognizer
+
+    config = load_config(args.run)
+    rgb = _read_image(args.image)
+    meta: dict[str, object] = {}
+    if args.velocity is not None:
+        meta["velocity"] = [float(v) for v in args.velocity.split(",")]
+    elif "velocity" in config.extra:
+        raise UserError(
+            f"run {args.run} was trained with --extra velocity; pass --velocity VX,VY,VZ"
+        )
+    backbone = _load_backbone(args.backbone, config.input_size)
+    rec = load_recognizer(args.run, backbone=backbone, T=args.T or config.T, seed=args.seed)
+    rec.reset()
+    est = rec.step(Frame(rgb=rgb, t=0.0, source=str(args.image), meta=meta))
+    print(json.dumps(est.to_dict(), indent=2))
+    return 0
+
+
+def _velocity_arg(v: str) -> str:
+    parts = v.split(",")
+    try:
+        [float(x) for x in parts]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{v!r} is not comma-separated numbers") from e
+    return v
+
+
+def _register_predict(sub: Any) -> None:
+    p = sub.add_parser(
+        "predict",
+        formatter_class=HelpFormatter,
+        help="print the Estimate of one image (JSON)",
+        description=(
+            "Run a trained run on one image (a reach of one frame) and print the Estimate:\n"
+            "p*, target, entropy, mutual information, data uncertainty, calibrated\n"
+            "probability and per-stage latency. Images of any size are resized to the\n"
+            "backbone's input size.\n\n"
+            "examples:\n"
+            "  grasp predict --run runs/bmlp --image view.png\n"
+            "  grasp predict --run runs/bmlp-vel --image view.png --velocity 0.1,0,-0.05\n"
+        ),
+    )
+    p.add_argument("--run", type=Path, required=True, help="run folder from grasp train")
+    p.add_argument("--image", type=Path, required=True, help="RGB image (PNG, JPEG)")
+    p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
+    add_seed(p, help="MC-mask seed")
+    p.add_argument("--velocity", type=_velocity_arg, default=None, help="VX,VY,VZ (m/s)")
+    p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
+    p.set_defaults(func=_predict)
+
+
+# --------------------------------------------------------------------------- evaluate
+def _evaluate(args: argparse.Namespace) -> int:
+    from models.experiment.evaluation import progress_rows
+    from models.inference.checkpoint import load_config
+    from models.inference.feature_set import load_feature_set
+    from models.inference.recognizer import load_recognizer
+    from models.metrics.classification import accuracy, calibration_errors, trial_progress
+
+    config = load_config(args.run)
+    _check_data(args.data)
+    backbone = _load_backbone(args.backbone, config.input_size)
+    T = args.T or config.T
+    rec = load_recognizer(args.run, backbone=backbone, T=T, seed=args.seed)
+    rows: list[dict[str, Any]] = []
+    for split in args.splits.split(","):
+        fs = load_feature_set(args.data, split, backbone=backbone, extra=config.extra)
+        ev = rec.evaluate_split(fs, progress=not args.no_progress)
+        defined = fs.targets >= 0
+        correct = ev.target == fs.targets
+        # Bayesian runs are judged on the calibrated probability, baselines on max softmax.
+        conf = ev.p_calibrated if config.head.bayesian else ev.confidence
+        ece, mce = calibration_errors(conf[defined], correct[defined])
+        evident = fs.evident if fs.evident is not None else np.ones(len(fs), bool)
+        table1 = _table1_mask(args.data, split, evident)
+        by_progress: dict[str, dict[str, float]] = {}
+        if split.startswith("grtj_"):
+            trial = np.zeros(len(fs), np.int64)
+            for k, idx in enumerate(fs.trials):
+                trial[idx] = k
+            got = progress_rows(ev.target, fs.targets, trial_progress(trial), defined & table1)
+            by_progress = {b: {"accuracy": a, "frames": n} for b, (a, n) in got.items()}
+        rows.append(
+            {
+                "split": split,
+                "frames": len(fs),
+                "accuracy": accuracy(ev.target, fs.targets, defined),
+                "accuracy_evident": accuracy(ev.target, fs.targets, defined & evident),
+                # Table I's frames: evident (SyTj) or arm moving toward the target (GrTj).
+                "accuracy_table1": accuracy(ev.target, fs.targets, defined & table1),
+                "ece": ece,
+                "mce": mce,
+                "mean_confidence": float(np.mean(conf)) if len(conf) else float("nan"),
+                **({"accuracy_by_progress": by_progress} if by_progress else {}),
+            }
+        )
+    result = {"run": str(args.run), "model": config.kind, "T": T, "seed": args.seed, "splits": rows}
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"{config.kind} run {args.run} (T={T}, seed {args.seed}); ECE/MCE with 10 bins")
+        print(
+            f"{'split':<14}{'frames':>8}{'acc':>8}{'acc(ev)':>9}{'acc(T.I)':>10}"
+            f"{'ECE':>8}{'MCE':>8}"
+        )
+        for r in rows:
+            print(
+                f"{r['split']:<14}{r['frames']:>8}{r['accuracy']:>8.3f}"
+                f"{r['accuracy_evident']:>9.3f}{r['accuracy_table1']:>10.3f}"
+                f"{r['ece']:>8.3f}{r['mce']:>8.3f}"
+            )
+        print("acc(T.I): Table I's frames — evident (SyTj), arm moving toward the target (GrTj)")
+        for r in rows:
+            if "accuracy_by_progress" in r:
+                print(f"\n{r['split']}: acc(T.I) by trial progress (0 = first frame, 1 = last)")
+                print(f"{'progress':<10}{'frames':>8}{'acc':>8}")
+                for b, v in r["accuracy_by_progress"].items():
+                    print(f"{b:<10}{v['frames']:>8}{v['accuracy']:>8.3f}")
+    return 0
+
+
+def _table1_mask(data: Path, split: str, evident: np.ndarray) -> np.ndarray:
+    """Evident frames, or for a GrTj split the frames before the arm halts (segment ≠ H)."""
+    if not split.startswith("grtj_"):
+        return evident
+    from sim.dataset import load_split
+
+    seg = np.asarray(load_split(data, split).labels["segment"]).astype(str)
+    return np.asarray(seg != "H", dtype=bool)
+
+
+def _register_evaluate(sub: Any) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        formatter_class=HelpFormatter,
+        help="accuracy and calibration error of a trained run on dataset splits",
+        description=(
+            "Run a trained (and, for bmlp/bgru, calibrated) run over dataset splits and\n"
+            "print frame accuracy, accuracy on evident frames, and ECE/MCE (10 equal-width\n"
+            "bins) of its confidence: the calibrated probability for bmlp/bgru, the max\n"
+            "softmax for the mlp/gru baselines. Undefined-target frames are left out.\n\n"
+            "examples:\n"
+            "  grasp evaluate --run models/checkpoints/bmlp --data data/quick --splits clean\n"
+            "  grasp evaluate --run runs/bgru --data data/quick --splits clean,noisy,ufbg --json\n"
+        ),
+    )
+    p.add_argument("--run", type=Path, required=True, help="run folder from grasp train")
+    p.add_argument("--data", type=Path, required=True, help="dataset folder")
+    p.add_argument("--splits", default="clean", help="comma-separated split names")
+    p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
+    add_seed(p, help="MC-mask seed")
+    p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=_evaluate)
+
+
+def register(subparsers: Any) -> None:
+    _register_train(subparsers)
+    _register_calibrate(subparsers)
+    _register_evaluate(subparsers)
+    _register_predict(subparsers)

@@ -1,0 +1,276 @@
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from models.experiment.evaluation import (
+    FrameResults,
+    accuracy_mask,
+    compute_metrics,
+    frame_groups,
+    make_figures,
+)
+from models.experiment.report import check_claims, write_report
+
+ORIENT = [0.0, 90.0, 45.0, -45.0]
+
+
+def _labels(
+    rng: np.random.Generator,
+    n_trials: int,
+    length: int,
+    grtj: bool = False,
+    undefined: bool = False,
+) -> dict[str, Any]:
+    trial = np.repeat(np.arange(n_trials), length)
+    step = np.tile(np.arange(length), n_trials)
+    target = np.repeat(rng.integers(0, 4, n_trials), length)
+    if undefined:
+        target[:] = -1
+    evident = step >= length // 2
+    if grtj:
+        segment = np.where(step < length // 2, "R", np.where(step < length - 3, "E", "H"))
+    else:
+        segment = np.where(evident, "E", np.where(step < length // 4, "A", "B"))
+    return {
+        "trial": trial,
+        "step": step,
+        "target": target,
+        "evident": evident,
+        "segment": segment,
+        "distance": np.tile(np.linspace(0.8, 0.1, length), n_trials),
+    }
+
+
+def _results(rng: np.random.Generator, lab: dict[str, Any], skill: float) -> FrameResults:
+    n = len(lab["target"])
+    right = rng.uniform(size=n) < np.where(lab["evident"], skill, 0.3)
+    tgt = np.where(lab["target"] >= 0, lab["target"], 0)
+    pred = np.where(right, tgt, (tgt + rng.integers(1, 4, n)) % 4)
+    conf = np.clip(np.where(right, 0.8, 0.35) + rng.normal(0, 0.1, n), 0, 1)
+    return FrameResults(
+        pred=pred,
+        confidence=conf,
+        entropy=1 - conf,
+        mutual_info=0.1 * (1 - conf),
+        data_uncertainty=rng.uniform(size=n),
+        alternatives={"raw": np.clip(conf + 0.1, 0, 1)},
+    )
+
+
+def _fixture() -> tuple[dict[str, Any], dict[str, Any]]:
+    rng = np.random.default_rng(0)
+    labels = {
+        "Clean": _labels(rng, 6, 20),
+        "Noisy": _labels(rng, 6, 20),
+        "UfBg": _labels(rng, 6, 20),
+        "UdTg": _labels(rng, 6, 20, undefined=True),
+        "GrTj": _labels(rng, 6, 20, grtj=True),
+    }
+    labels["InSf"] = labels["Clean"]
+    results = {
+        ds: {
+            m: _results(rng, labels[ds], 0.9 if m.startswith("B") else 0.7)
+            for m in ("BMLP", "BGRU", "MLP", "GRU")
+        }
+        for ds in labels
+    }
+    return results, labels
+
+
+def test_masks_and_groups() -> None:
+    _, labels = _fixture()
+    assert accuracy_mask("Clean", labels["Clean"]).sum() == 60
+    # GrTj: everything but the 3 halted frames per trial
+    assert accuracy_mask("GrTj", labels["GrTj"]).sum() == 6 * 17
+    groups = frame_groups(labels)
+    assert list(groups) == ["Evident", "Noisy", "UfBg", "UdTg", "Ambiguous"]
+    ds, mask = groups["Ambiguous"]
+    assert ds == "Clean" and mask.sum() == 60
+
+
+def test_compute_metrics_blocks() -> None:
+    results, labels = _fixture()
+    extra = {"BMLP": results["GrTj"]["BMLP"]}
+    m = compute_metrics(results, labels, ORIENT, extra_sensing=extra, run={"preset": "unit"})
+    assert set(m["accuracy"]) == {"Clean", "Noisy", "UfBg", "GrTj", "InSf"}  # not UdTg
+    acc = m["accuracy"]["Clean"]["BMLP"]
+    fr, lab = results["Clean"]["BMLP"], labels["Clean"]
+    assert acc == pytest.approx(np.mean((fr.pred == lab["target"])[lab["evident"]]))
+    cal = m["calibration"]["Noisy"]["GRU"]
+    assert cal["n"] == 120 and 0 <= cal["ece"] <= cal["mce"] + 1e-12
+    assert set(m["posthoc"]["raw"]) == set(m["calibration"])
+    assert set(m["decision"]) == {"Clean", "Noisy", "UfBg", "GrTj"}
+    d = m["decision"]["Clean"]["BMLP"]
+    assert len(d["sweep"]["thetas"]) == 501 and d["sweep"]["n_trials"] == 6
+    assert m["confidence_by_group"]["BGRU"]["UdTg"]["n"] == 60
+    assert set(m["uncertainty_by_group"]["BMLP"]) == {"entropy", "mutual_info", "data_uncertainty"}
+    assert (
+        m["extra_sensing"]["GrTj"]["BMLP"]["image"]
+        == m["extra_sensing"]["GrTj"]["BMLP"]["image+velocity"]
+    )
+    assert len(check_claims(m)) == 4
+    prog = m["accuracy_by_progress"]["GrTj"]
+    assert sum(prog["frames"].values()) == accuracy_mask("GrTj", labels["GrTj"]).sum()
+    assert set(prog["accuracy"]) == set(results["GrTj"])
+    first = prog["accuracy"]["BMLP"]["0.0-0.1"]
+    fr, lab = results["GrTj"]["BMLP"], labels["GrTj"]
+    early = np.zeros(len(fr), bool)
+    for k in np.unique(lab["trial"]):
+        idx = np.flatnonzero(lab["trial"] == k)
+        early[idx[: int(np.ceil(0.1 * (len(idx) - 1) + 1e-9))]] = True
+    want = np.mean((fr.pred == lab["target"])[early & accuracy_mask("GrTj", lab)])
+    assert first == pytest.approx(want)
+
+
+def test_mismatched_lengths_are_rejected() -> None:
+    results, labels = _fixture()
+    labels = dict(labels)
+    labels["Clean"] = {k: v[:-1] for k, v in labels["Clean"].items()}
+    with pytest.raises(ValueError, match="frames"):
+        compute_metrics(results, labels, ORIENT)
+
+
+def test_figures_and_report(tmp_path: Path) -> None:
+    results, labels = _fixture()
+    m = compute_metrics(results, labels, ORIENT)
+    figs = make_figures(tmp_path, results, labels, m)
+    assert set(figs) == {"fig4_full", "fig4_insf", "fig5", "fig6", "fig7", "fig8"}
+    assert all(p.stat().st_size > 1000 for p in figs.values())
+    _, report = write_report(tmp_path, m, figs)
+    assert report.read_text().count("data:image/png;base64,") == 6
+    assert "GrTj accuracy by reach progress" in report.read_text()
+
+
+@pytest.mark.slow
+def test_tiny_preset_end_to_end_and_resume(tmp_path: Path) -> None:
+    import json
+
+    from grasp.cli import main
+
+    out = tmp_path / "exp"
+    argv = [
+        "experiment",
+        "--preset",
+        "tiny",
+        "--out",
+        str(out),
+        "--backbone",
+        "random",
+        "--no-progress",
+    ]
+    assert main(argv) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["schema_version"] == 1 and doc["run"]["preset"] == "tiny"
+    assert set(doc["accuracy"]) == {"Clean", "Noisy", "UfBg", "GrTj", "InSf"}
+    assert set(doc["calibration"]["Clean"]) == {"BMLP", "BGRU", "MLP", "GRU"}
+    assert {
+        "raw",
+        "temperature",
+        "isotonic",
+        "calnet_entropy",
+        "calnet_mutual_info",
+        "calnet_data_uncertainty",
+    } <= set(doc["posthoc"])
+    assert set(doc["extra_sensing"]["GrTj"]) == {"BMLP", "BGRU"}
+    assert len(doc["claims"]) == 4
+    assert any("random weights" in n for n in doc["notes"])
+    for name in doc["figures"].values():
+        assert (out / name).stat().st_size > 1000
+    assert "data:image/png;base64," in (out / "report.html").read_text()
+    # Resume: nothing is retrained, the numbers are the same.
+    head = out / "runs" / "sytj" / "BGRU" / "head.pt"
+    stamp = head.stat().st_mtime_ns
+    assert main(argv) == 0
+    assert head.stat().st_mtime_ns == stamp
+    again = json.loads((out / "metrics.json").read_text())
+    assert again["accuracy"] == doc["accuracy"]
+    assert (
+        again["calibration"]["Noisy"]["BMLP"]["ece"] == doc["calibration"]["Noisy"]["BMLP"]["ece"]
+    )
+    # ... and every stage still reports what it cost when it ran (read back from the
+    # records beside the outputs), not the moments the resumed run spent finding them.
+    first, later = doc["run"]["seconds"], again["run"]["seconds"]
+    for stage in ("dataset", "features", "models"):
+        assert first[stage] > 0
+        assert later[stage] == pytest.approx(first[stage], rel=0.02, abs=0.2)
+
+
+def test_cli_rejects_bad_input(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from grasp.cli import main
+
+    missing = tmp_path / "nope.pt"
+    rc = main(
+        ["experiment", "--preset", "tiny", "--out", str(tmp_path / "x"), "--backbone", str(missing)]
+    )
+    assert rc == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
+    f = tmp_path / "file"
+    f.write_text("")
+    assert main(["experiment", "--preset", "tiny", "--out", str(f)]) == 2
+    assert (
+        main(["experiment", "--preset", "tiny", "--out", str(tmp_path / "y"), "--workers", "0"])
+        == 2
+    )
+    assert not (tmp_path / "y").exists()
+
+
+def test_refuses_foreign_or_mismatched_folders(tmp_path: Path) -> None:
+    import json
+
+    from core.errors import UserError
+    from models.experiment.pipeline import EXPERIMENT_PRESETS, run_experiment
+
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    with pytest.raises(UserError, match="not empty"):
+        run_experiment(EXPERIMENT_PRESETS["tiny"], foreign, backbone="random", progress=False)
+    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+
+    other = tmp_path / "other"
+    other.mkdir()
+    settings = {"preset": EXPERIMENT_PRESETS["tiny"].to_dict(), "seed": 5, "backbone": "random"}
+    (other / "experiment.json").write_text(json.dumps({"settings": settings}))
+    with pytest.raises(UserError, match="other settings"):
+        run_experiment(EXPERIMENT_PRESETS["tiny"], other, seed=0, backbone="random", progress=False)
+    assert sorted(p.name for p in other.iterdir()) == ["experiment.json"]
+
+
+def test_tables_come_out_in_canonical_order() -> None:
+    results, labels = _fixture()
+    shuffled = {ds: dict(reversed(list(results[ds].items()))) for ds in reversed(list(results))}
+    m = compute_metrics(shuffled, labels, ORIENT)
+    assert list(m["accuracy"]) == ["Clean", "Noisy", "UfBg", "GrTj", "InSf"]
+    assert list(m["calibration"]["Clean"]) == ["BMLP", "BGRU", "MLP", "GRU"]
+    assert list(m["posthoc"]["raw"]) == ["Clean", "Noisy", "UfBg", "GrTj", "InSf"]
+
+
+@pytest.mark.slow
+def test_seeds_merge_and_the_same_seed_gives_the_same_metrics(tmp_path: Path) -> None:
+    """``--seeds`` writes one run per seed and a mean ± sd summary; a separate run with
+    the same seed on the same dataset reproduces that seed's metrics exactly."""
+    import json
+
+    from grasp.cli import main
+
+    common = ["experiment", "--preset", "tiny", "--backbone", "random", "--no-progress"]
+    multi = tmp_path / "multi"
+    assert main([*common, "--out", str(multi), "--seeds", "0,1"]) == 0
+    summary = json.loads((multi / "metrics.json").read_text())
+    assert summary["kind"] == "seed-summary" and summary["seeds"] == [0, 1]
+    assert set(summary["mean"]["accuracy"]) == {"Clean", "Noisy", "UfBg", "GrTj", "InSf"}
+    assert {c["seeds"] for c in summary["claims"]} == {2}
+    html = (multi / "report.html").read_text()
+    assert html.index("Table I") < html.index("findings") < html.index("Run settings")
+    one = tmp_path / "one"
+    argv = [*common, "--out", str(one), "--seed", "0", "--dataset", str(multi / "dataset")]
+    assert main(argv) == 0
+    a = json.loads((multi / "seed-0" / "metrics.json").read_text())
+    b = json.loads((one / "metrics.json").read_text())
+    for doc in (a, b):
+        doc.pop("run")
+        doc.pop("figures")
+    assert a == b

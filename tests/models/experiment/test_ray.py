@@ -1,0 +1,195 @@
+"""Experiment units as Ray tasks: the same metrics as the local run, and a worker killed
+in the middle of a unit is retried to the same result.
+
+One Ray instance for the module (``ray.init(num_cpus=2)``, 127.0.0.1, no dashboard): its
+start-up takes seconds. Skipped when Ray (the ``cluster`` extra) is not installed.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ray = pytest.importorskip(
+    "ray", reason="Ray is not installed (pip install 'grasp-console[cluster]')"
+)
+
+from models.experiment.executor import RayExecutor, Unit  # noqa: E402
+from models.experiment.pipeline import (  # noqa: E402
+    EXPERIMENT_PRESETS,
+    finish_experiment,
+    plan_experiment,
+    run_experiment,
+)
+
+pytestmark = pytest.mark.slow
+TINY = EXPERIMENT_PRESETS["tiny"]
+
+
+@pytest.fixture(scope="module")
+def ray_instance() -> Iterator[None]:
+    # ray.init installs its own SIGTERM/SIGINT handlers in this process; give the later
+    # tests (which check the console's own signal handling) the handlers back.
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    ray.init(
+        num_cpus=2,
+        include_dashboard=False,
+        _node_ip_address="127.0.0.1",
+        log_to_driver=False,
+        configure_logging=False,
+    )
+    try:
+        yield
+    finally:
+        ray.shutdown()
+        for s, h in handlers.items():
+            signal.signal(s, h)
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """The tiny preset (random backbone, seed 0) run in this process: the reference."""
+    out = tmp_path_factory.mktemp("local") / "exp"
+    run_experiment(TINY, out, seed=0, backbone="random", progress=False)
+    return out, _numbers(out / "metrics.json")
+
+
+def _numbers(path: Path) -> dict[str, Any]:
+    """metrics.json without what differs between equal runs (timings, command, paths)."""
+    doc: dict[str, Any] = json.loads(path.read_text())
+    doc.pop("run")
+    doc.pop("figures")
+    return doc
+
+
+def test_a_tiny_sweep_on_ray_gives_the_metrics_of_the_local_run(
+    ray_instance: None, local_run: tuple[Path, dict[str, Any]], tmp_path: Path
+) -> None:
+    from models.experiment.sweep import parse_sweep, run_sweep
+
+    sweep = parse_sweep(
+        {
+            "preset": "tiny",
+            "seeds": [0],
+            "backbones": ["random"],
+            "calibrators": ["calnet", "temperature"],
+        }
+    )
+    out = tmp_path / "sweep"
+    doc = run_sweep(sweep, out, executor=RayExecutor(), progress=False)
+    assert [(c["backbone"], c["calibrator"]) for c in doc["cells"]] == [
+        ("random", "calnet"),
+        ("random", "temperature"),
+    ]
+    _, reference = local_run
+    assert _numbers(out / "random" / "calnet" / "seed-0" / "metrics.json") == reference
+    # The temperature cell reports the same runs with another headline confidence.
+    temp = _numbers(out / "random" / "temperature" / "seed-0" / "metrics.json")
+    assert temp["accuracy"] == reference["accuracy"]
+    assert (
+        temp["calibration"]["Clean"]["BMLP"]["ece"]
+        == reference["posthoc"]["temperature"]["Clean"]["BMLP"]["ece"]
+    )
+    summary = json.loads((out / "random" / "calnet" / "metrics.json").read_text())
+    assert summary["kind"] == "seed-summary" and summary["seeds"] == [0]
+    assert summary["mean"]["accuracy"] == reference["accuracy"]
+
+
+def die_once_mid_unit(marker: str, fn: Callable[..., Any], *args: Any) -> Any:
+    """Run ``fn(*args)``; on the first attempt (no ``marker`` yet) the worker process
+    dies right after the unit's first result file is written."""
+    import models.experiment.units as units
+
+    if not os.path.exists(marker):
+        save = units.save_results
+
+        def save_then_die(path: Path, fr: Any) -> None:
+            save(path, fr)
+            Path(marker).write_text(f"{os.getpid()} {path.name}")
+            os._exit(1)
+
+        units.save_results = save_then_die
+    return fn(*args)
+
+
+def test_a_task_killed_mid_run_is_retried_to_the_same_result(
+    ray_instance: None, local_run: tuple[Path, dict[str, Any]], tmp_path: Path
+) -> None:
+    ref_out, reference = local_run
+    out = tmp_path / "exp"
+    # The reference's dataset (its features are cached: same random weights), so only
+    # the training, calibration and evaluation units run here.
+    plan = plan_experiment(
+        TINY, out, seed=0, backbone="random", dataset=ref_out / "dataset", progress=False
+    )
+    marker = tmp_path / "killed"
+    victim = "evaluate:" + str(out.resolve() / "runs" / "sytj" / "BGRU")
+    assert victim in [u.key for u in plan.units]
+    plan.units = [
+        Unit(u.key, die_once_mid_unit, (str(marker), u.fn, *u.args), u.cpus, u.after)
+        if u.key == victim
+        else u
+        for u in plan.units
+    ]
+    ran = RayExecutor().run(plan.units)
+    pid, first = marker.read_text().split()
+    assert int(pid) != os.getpid() and first == "Clean.npz"  # it died after one of four
+    assert set(ran) == {u.key for u in plan.units}
+    finish_experiment(plan, ran)
+    assert _numbers(out / "metrics.json") == reference
+
+
+def test_a_failing_unit_reports_its_error(ray_instance: None, tmp_path: Path) -> None:
+    from core.errors import UserError
+
+    def _never() -> None:  # pragma: no cover - never called
+        raise AssertionError
+
+    units = [
+        Unit("dataset:x", _raise_user_error, (str(tmp_path),)),
+        Unit("features:x", _never, after=("dataset:x",)),
+    ]
+    with pytest.raises(UserError, match="dataset:x: no space left in"):
+        RayExecutor().run(units)
+
+
+def _raise_user_error(where: str) -> None:
+    from core.errors import UserError
+
+    raise UserError(f"no space left in {where}")
+
+
+@pytest.mark.parametrize(
+    ("auth_mode", "hinted"), [(None, True), ("token", False)], ids=["no-token", "token"]
+)
+def test_a_cluster_that_cannot_be_joined_is_a_clear_error(
+    monkeypatch: pytest.MonkeyPatch, auth_mode: str | None, hinted: bool
+) -> None:
+    """Ray reports a refused token as a failed connection; the error says what to try."""
+    import models.experiment.executor as executor
+    from core.errors import UserError
+
+    class FakeRay:
+        @staticmethod
+        def is_initialized() -> bool:
+            return False
+
+        @staticmethod
+        def init(**kwargs: Any) -> None:
+            raise ConnectionError("Failed to connect to Ray cluster at 10.0.0.9:6379")
+
+    monkeypatch.setattr(executor, "import_ray", lambda: FakeRay)
+    if auth_mode is None:
+        monkeypatch.delenv("RAY_AUTH_MODE", raising=False)
+    else:
+        monkeypatch.setenv("RAY_AUTH_MODE", auth_mode)
+    with pytest.raises(UserError, match=r"cannot join the Ray cluster at '10\.0\.0\.9:6379'") as e:
+        RayExecutor("10.0.0.9:6379")
+    assert "`ray start` runs there" in str(e.value)
+    assert ("RAY_AUTH_MODE=token" in str(e.value)) is hinted

@@ -1,0 +1,132 @@
+import threading
+import urllib.request
+from collections.abc import Iterator
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from server.view3d import viser_view as vv
+from server.runtime.telemetry import Snapshot, snapshot_hub
+from sim.geometry import quat_to_mat
+from tests.server._fakes import make_snapshot
+
+
+@pytest.fixture
+def no_client_build(monkeypatch: pytest.MonkeyPatch) -> list[str]:
+    """Viser must never try to build its client (it would run Node and download)."""
+    from viser import _client_autobuild
+
+    calls: list[str] = []
+    monkeypatch.setattr(_client_autobuild, "ensure_client_is_built", lambda: calls.append("x"))
+    return calls
+
+
+class _Signalling(vv.ViserView):
+    def __init__(self, *a, **kw) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(*a, **kw)
+        self.updated = threading.Event()
+
+    def update(self, snap: Snapshot) -> None:
+        super().update(snap)
+        self.updated.set()
+
+
+@pytest.fixture
+def view(no_client_build: list[str]) -> Iterator[_Signalling]:
+    hub = snapshot_hub()
+    v = _Signalling(
+        hub,
+        port=0,
+        rate_hz=50.0,
+        pose=lambda: (np.array([0.0, -0.5, 1.0]), np.array([0, 1, -0.3]), 5.0),
+    )
+    v.start()
+    yield v
+    v.stop()
+
+
+def test_serves_prebuilt_client_and_follows_the_hub(view: _Signalling) -> None:
+    assert view.url is not None
+    assert urllib.request.urlopen(view.url, timeout=10).status == 200
+    assert set(view._slot_of_class) == {0, 1, 2, 3}
+    view.hub.publish(make_snapshot(1))
+    assert view.updated.wait(10)
+    halo = view._h["halo"]
+    assert halo.visible
+    # target class 1 (p = 0.9 ≥ θ = 0.5): green, nearly opaque, above its slot
+    assert tuple(halo.color) == vv.HALO_OK and halo.opacity == pytest.approx(0.825)
+    slot = view._slot_of_class[1]
+    assert np.allclose(np.asarray(halo.position)[:2], view._slot_pos[slot][:2])
+    assert np.allclose(view._h["arm"].position, [0.0, -0.5, 1.0])
+
+
+def test_low_probability_and_no_estimate(view: _Signalling) -> None:
+    snap = make_snapshot(2)
+    est = replace(snap.tick.estimate, p_calibrated=0.2)  # type: ignore[type-var]
+    view.update(replace(snap, tick=replace(snap.tick, estimate=est)))  # type: ignore[arg-type]
+    halo = view._h["halo"]
+    assert tuple(halo.color) == vv.HALO_LOW and halo.opacity == pytest.approx(0.3)
+    view.update(make_snapshot(3, estimate=False))
+    assert not halo.visible
+
+
+def test_manual_mode_halo_is_never_green(view: _Signalling) -> None:
+    """In manual mode autonomy never acts, so a confident target is not shown as one."""
+    snap = make_snapshot(2)
+    view.update(replace(snap, mode="manual"))
+    halo = view._h["halo"]
+    assert tuple(halo.color) == vv.HALO_LOW and halo.visible
+    assert "autonomy off" in view._h["status"].content
+    view.update(snap)
+    assert tuple(halo.color) == vv.HALO_OK
+
+
+def test_halo_style() -> None:
+    assert vv.halo_style(None, 0.5) == (vv.HALO_LOW, 0.0)
+    assert vv.halo_style(0.5, 0.5)[0] == vv.HALO_OK
+    assert vv.halo_style(0.49, 0.5)[0] == vv.HALO_LOW
+    assert vv.halo_style(2.0, 0.5)[1] == pytest.approx(0.9)
+
+
+def test_forearm_frame_is_a_rotation_looking_forward() -> None:
+    r = vv.forearm_frame(np.array([0.0, 2.0, -1.0]), 30.0)
+    assert np.allclose(r.T @ r, np.eye(3), atol=1e-9) and np.linalg.det(r) == pytest.approx(1.0)
+    assert np.allclose(r[:, 0], np.array([0.0, 2.0, -1.0]) / np.sqrt(5))
+    q = vv.mat_to_quat(r)
+    assert np.allclose(quat_to_mat(q), r, atol=1e-9)
+    with pytest.raises(ValueError):
+        vv.forearm_frame(np.zeros(3))
+
+
+def test_part_meshes_cover_every_geom() -> None:
+    from sim import scene as S
+
+    for obj in (*S.DEFINED_TARGETS, *S.UNDEFINED_TARGETS):
+        for part in obj.parts():
+            v, f = vv.part_mesh(part)
+            assert v.ndim == 2 and v.shape[1] == 3 and f.max() < len(v)
+    v, _ = vv.part_mesh(S.Part("box", (0.1, 0.2, 0.3), (1.0, 0.0, 0.0)))
+    assert np.allclose(v.min(axis=0), [0.9, -0.2, -0.3]) and np.allclose(
+        v.max(axis=0), [1.1, 0.2, 0.3]
+    )
+
+
+def test_opens_framed_on_the_arm_and_targets_with_the_panel_minimized(
+    view: _Signalling,
+) -> None:
+    from sim.scene import slot_positions
+
+    cam = view.server.initial_camera
+    position, look_at = vv.CAMERA_PRESETS["overview"]
+    assert np.allclose(cam.position, position) and np.allclose(cam.look_at, look_at)
+    assert cam.fov == pytest.approx(np.radians(vv.CAMERA_FOV_DEG))
+    # Every preset sees both the forearm's seat and the target row in front of it.
+    seat = np.array([0.0, -0.78, 1.1])
+    for name, (pos, at) in vv.CAMERA_PRESETS.items():
+        fwd = np.asarray(at) - np.asarray(pos)
+        fwd /= np.linalg.norm(fwd)
+        for point in (seat, *slot_positions()):
+            ray = point - np.asarray(pos)
+            angle = np.degrees(np.arccos(ray @ fwd / np.linalg.norm(ray)))
+            assert angle < vv.CAMERA_FOV_DEG / 2, (name, point, angle)
