@@ -4,12 +4,21 @@ add to, argument types and the arguments several commands define (``--seed``).""
 from __future__ import annotations
 
 import argparse
+import copy
 from collections.abc import Iterator
 from typing import Any
 
 
 class HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    """Keeps example blocks in descriptions as written and shows defaults."""
+    """Keeps example blocks in descriptions as written and shows defaults. A
+    :class:`LazyChoices` argument's names are not listed (argparse would join them for every
+    help text, importing their heavy module) unless its help asks for ``%(choices)s``."""
+
+    def _expand_help(self, action: argparse.Action) -> str:
+        if isinstance(action.choices, LazyChoices) and "%(choices)" not in (action.help or ""):
+            action = copy.copy(action)
+            action.choices = None
+        return super()._expand_help(action)
 
 
 class Commands:

@@ -16,13 +16,14 @@ import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from core.cliargs import Commands, HelpFormatter, add_seed
 from core.errors import UserError
-from sim import scene as S
+from sim.names import BACKGROUNDS, HELDOUT_BACKGROUND
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -36,8 +37,12 @@ SUBCOMMANDS: tuple[str, ...] = (
 )
 
 #: Colours of the slots in a ``--segmentation`` image (RGB); background is black.
-SEGMENTATION_COLOURS = np.array(
-    [[230, 60, 50], [60, 110, 230], [240, 200, 40], [60, 190, 80], [0, 0, 0]], dtype=np.uint8
+SEGMENTATION_COLOURS: tuple[tuple[int, int, int], ...] = (
+    (230, 60, 50),
+    (60, 110, 230),
+    (240, 200, 40),
+    (60, 190, 80),
+    (0, 0, 0),
 )
 
 
@@ -65,6 +70,8 @@ def register(commands: Commands) -> None:
 
 def parse_vector(text: str, name: str) -> np.ndarray:
     """``"x,y,z"`` → array(3); UserError naming the option otherwise."""
+    import numpy as np
+
     try:
         v = np.array([float(t) for t in text.split(",")], dtype=np.float64)
     except ValueError:
@@ -76,6 +83,8 @@ def parse_vector(text: str, name: str) -> np.ndarray:
 
 def parse_permutation(text: str) -> tuple[int, int, int, int]:
     """``"3,1,0,2"`` (target per slot) or an index ``0``..``23`` into the fixed order."""
+    from sim import scene as S
+
     perms = S.permutations()
     t = text.strip()
     if t.isdigit() and "," not in t:
@@ -97,10 +106,10 @@ def parse_permutation(text: str) -> tuple[int, int, int, int]:
 
 
 def check_background(name: str) -> str:
-    if name not in S.BACKGROUNDS:
+    if name not in BACKGROUNDS:
         raise UserError(
-            f"unknown background {name!r}; choose one of {', '.join(S.BACKGROUNDS)} "
-            f"({S.HELDOUT_BACKGROUND} is the held-out one)"
+            f"unknown background {name!r}; choose one of {', '.join(BACKGROUNDS)} "
+            f"({HELDOUT_BACKGROUND} is the held-out one)"
         )
     return name
 
@@ -128,12 +137,18 @@ def check_writable_file(out: Path, suffix: str = ".png") -> Path:
 
 def segmentation_image(seg: np.ndarray) -> np.ndarray:
     """Colour-code a slot segmentation (−1 → black)."""
+    import numpy as np
+
     idx = np.where(seg < 0, len(SEGMENTATION_COLOURS) - 1, seg)
-    return SEGMENTATION_COLOURS[idx]
+    return np.array(SEGMENTATION_COLOURS, dtype=np.uint8)[idx]
 
 
 def default_view() -> tuple[np.ndarray, np.ndarray]:
     """The user's middle seat, looking at the middle of the slot row."""
+    import numpy as np
+
+    from sim import scene as S
+
     pos = np.array(S.SEATS[1], dtype=np.float64)
     aim = np.array([0.0, S.SLOT_Y, S.TABLE_TOP_Z + 0.06])
     return pos, aim - pos
@@ -161,7 +176,7 @@ def add_render(sub: Any) -> None:
         ),
     )
     p.add_argument("--out", required=True, type=Path, help="PNG file to write")
-    p.add_argument("--background", default="bg0", help=f"one of {', '.join(S.BACKGROUNDS)}")
+    p.add_argument("--background", default="bg0", help=f"one of {', '.join(BACKGROUNDS)}")
     p.add_argument(
         "--permutation",
         default="0,1,2,3",
@@ -185,8 +200,10 @@ def add_render(sub: Any) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     import cv2
+    import numpy as np
 
     from core.atomic import write_bytes_atomic
+    from sim import scene as S
     from sim.world import World
 
     out = check_writable_file(args.out)
@@ -235,6 +252,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def bench_poses(n: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
     """``n`` camera poses of straight reaches from the seats to random slots."""
+    import numpy as np
+
+    from sim import scene as S
     from sim.viewer import straight_approach
 
     rng = np.random.default_rng(seed)
@@ -259,6 +279,7 @@ def run_bench(
     """Measure frames per second; returns the median and all runs (plus set-up costs)."""
     from tqdm import tqdm
 
+    from sim import scene as S
     from sim.world import World
 
     t0 = time.perf_counter()
@@ -298,7 +319,7 @@ def run_bench(
         perms = S.permutations()
         t = time.perf_counter()
         for i in range(200):
-            w.configure(S.BACKGROUNDS[i % 5], perms[i % 24], bool(i % 2))
+            w.configure(BACKGROUNDS[i % 5], perms[i % 24], bool(i % 2))
         configure_ms = (time.perf_counter() - t) / 200 * 1e3
     finally:
         w.close()
@@ -342,7 +363,7 @@ def add_bench(sub: Any) -> None:
     p.add_argument("--frames", type=int, default=300, help="frames per run")
     p.add_argument("--repeats", type=int, default=5, help="runs (the median is reported)")
     p.add_argument("--size", type=int, default=224, help="image side in pixels")
-    p.add_argument("--background", default="bg0", help=f"one of {', '.join(S.BACKGROUNDS)}")
+    p.add_argument("--background", default="bg0", help=f"one of {', '.join(BACKGROUNDS)}")
     p.add_argument("--shadows", action="store_true", help="render shadows")
     p.add_argument("--reflections", action="store_true", help="render floor reflections")
     p.add_argument("--antialias", action="store_true", help="4x multisampling")
@@ -412,6 +433,7 @@ def add_wide(sub: Any) -> None:
 
 def cmd_wide(args: argparse.Namespace) -> int:
     import cv2
+    import numpy as np
 
     from core.atomic import write_bytes_atomic
     from sim.wide import sample_wide
@@ -460,7 +482,7 @@ def add_view(sub: Any) -> None:
     )
     p.add_argument("--host", default="127.0.0.1", help="address to listen on")
     p.add_argument("--port", type=int, default=8080, help="port")
-    p.add_argument("--background", default="bg0", help=f"one of {', '.join(S.BACKGROUNDS)}")
+    p.add_argument("--background", default="bg0", help=f"one of {', '.join(BACKGROUNDS)}")
     p.add_argument("--permutation", default="0,1,2,3", help="target index per slot or 0..23")
     p.add_argument("--undefined", action="store_true", help="UdTg scene")
     p.add_argument(

@@ -11,12 +11,18 @@ renderers draw exactly the same geometry.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+
+# Re-exported: the background names live where the command line can read them cheaply.
+from sim.names import BACKGROUNDS as BACKGROUNDS
+from sim.names import HELDOUT_BACKGROUND as HELDOUT_BACKGROUND
+from sim.names import TRAIN_BACKGROUNDS as TRAIN_BACKGROUNDS
 
 Vec3 = tuple[float, float, float]
 RGBA = tuple[float, float, float, float]
@@ -583,133 +589,143 @@ def _make_clutter(
 
 _HX, _HY = ROOM_SIZE[0] / 2, ROOM_SIZE[1] / 2
 
-BACKGROUND_SPECS: dict[str, Background] = {
-    "bg0": Background(
-        "bg0",
-        "wooden floor, cream walls, warm ceiling light",
-        floor=TextureSpec("planks", (0.55, 0.36, 0.2), (0.42, 0.26, 0.14), seed=1, repeat=1.0),
-        wall=TextureSpec("plaster", (0.92, 0.88, 0.76), (0.85, 0.8, 0.68), seed=2, repeat=0.5),
-        table=TextureSpec("wood", (0.75, 0.62, 0.45), (0.62, 0.48, 0.32), seed=3),
-        ambient=(0.35, 0.33, 0.3),
-        lights=(
-            LightSpec((0.3, -0.6, 2.4), (0, 0.3, -1), (0.75, 0.7, 0.6)),
-            LightSpec((-1.5, 1.5, 2.2), (0.5, -0.5, -1), (0.25, 0.24, 0.2), directional=True),
-        ),
-        clutter=_make_clutter(
-            10,
-            ("books", "plant", "laptop", "lamp"),
-            (
-                ("shelf", (0.0, _HY - 0.2, 0.0), 0.0),
-                ("chair", (-1.1, -0.9, 0.0), 20.0),
-                ("picture", (-1.2, _HY - 0.02, 1.6), 0.0),
-            ),
-            (0.5, 0.4, 0.3),
-        ),
-    ),
-    "bg1": Background(
-        "bg1",
-        "grey tiled floor, light-blue walls, cool daylight from the side",
-        floor=TextureSpec(
-            "tiles", (0.72, 0.72, 0.74), (0.45, 0.45, 0.48), seed=11, repeat=1.5, reflectance=0.15
-        ),
-        wall=TextureSpec("plaster", (0.62, 0.75, 0.88), (0.55, 0.68, 0.8), seed=12, repeat=0.5),
-        table=TextureSpec("plaster", (0.9, 0.9, 0.9), (0.82, 0.82, 0.84), seed=13),
-        ambient=(0.3, 0.33, 0.38),
-        lights=(
-            LightSpec((2.0, 0.5, 2.0), (-1, -0.1, -0.6), (0.7, 0.75, 0.85), directional=True),
-            LightSpec((0.0, 0.0, 2.4), (0, 0, -1), (0.3, 0.3, 0.32)),
-        ),
-        clutter=_make_clutter(
-            20,
-            ("vase", "books", "lamp", "books", "plant"),
-            (
-                ("cabinet", (1.0, _HY - 0.25, 0.0), 0.0),
-                ("chair", (0.9, -0.9, 0.0), -30.0),
-                ("plant", (-1.8, 1.8, 0.0), 0.0),
-                ("picture", (0.3, _HY - 0.02, 1.5), 0.0),
-            ),
-            (0.4, 0.45, 0.55),
-        ),
-    ),
-    "bg2": Background(
-        "bg2",
-        "green carpet, striped wallpaper, two dim lamps",
-        floor=TextureSpec("carpet", (0.2, 0.38, 0.22), (0.13, 0.28, 0.15), seed=21, repeat=2.0),
-        wall=TextureSpec("stripes", (0.85, 0.8, 0.65), (0.7, 0.55, 0.45), seed=22, repeat=2.0),
-        table=TextureSpec("wood", (0.45, 0.3, 0.2), (0.35, 0.22, 0.14), seed=23),
-        ambient=(0.25, 0.24, 0.22),
-        lights=(
-            LightSpec((-0.8, -0.4, 2.0), (0.4, 0.3, -1), (0.55, 0.5, 0.4)),
-            LightSpec((0.9, 0.6, 1.9), (-0.4, -0.4, -1), (0.45, 0.42, 0.35)),
-        ),
-        clutter=_make_clutter(
-            30,
-            ("plant", "books", "vase", "laptop"),
-            (
-                ("shelf", (-1.3, _HY - 0.2, 0.0), 0.0),
-                ("shelf", (1.1, _HY - 0.2, 0.0), 0.0),
-                ("chair", (-0.3, -1.1, 0.0), 0.0),
-            ),
-            (0.55, 0.35, 0.3),
-        ),
-    ),
-    "bg3": Background(
-        "bg3",
-        "concrete floor, brick walls, bright overhead light",
-        floor=TextureSpec("concrete", (0.6, 0.6, 0.58), (0.48, 0.48, 0.46), seed=31, repeat=0.7),
-        wall=TextureSpec("bricks", (0.65, 0.3, 0.22), (0.78, 0.75, 0.7), seed=32, repeat=1.5),
-        table=TextureSpec("concrete", (0.35, 0.35, 0.37), (0.28, 0.28, 0.3), seed=33),
-        ambient=(0.38, 0.38, 0.38),
-        lights=(LightSpec((0.0, -0.3, 2.5), (0, 0.1, -1), (0.8, 0.8, 0.8)),),
-        clutter=_make_clutter(
-            40,
-            ("laptop", "books", "lamp"),
-            (
-                ("cabinet", (-1.2, _HY - 0.25, 0.0), 0.0),
-                ("cabinet", (0.2, _HY - 0.25, 0.0), 0.0),
-                ("chair", (1.2, 0.2, 0.0), 90.0),
-                ("picture", (1.0, _HY - 0.02, 1.7), 0.0),
-            ),
-            (0.35, 0.4, 0.45),
-        ),
-    ),
-    "bg4": Background(
-        "bg4",
-        "black-and-white checker floor, dark red panelled walls, warm orange side light",
-        floor=TextureSpec(
-            "checker", (0.9, 0.9, 0.88), (0.08, 0.08, 0.1), seed=41, repeat=2.0, reflectance=0.2
-        ),
-        wall=TextureSpec("panels", (0.5, 0.1, 0.12), (0.35, 0.06, 0.08), seed=42, repeat=1.0),
-        table=TextureSpec("checker", (0.2, 0.2, 0.22), (0.3, 0.3, 0.32), seed=43),
-        ambient=(0.28, 0.22, 0.18),
-        lights=(
-            LightSpec((-2.0, -0.5, 1.6), (1, 0.2, -0.5), (0.9, 0.6, 0.35), directional=True),
-            LightSpec((0.5, 1.0, 2.3), (0, -0.3, -1), (0.3, 0.25, 0.2)),
-        ),
-        clutter=_make_clutter(
-            50,
-            ("vase", "plant", "books", "vase", "lamp"),
-            (
-                ("shelf", (0.6, _HY - 0.2, 0.0), 0.0),
-                ("plant", (1.9, 1.9, 0.0), 0.0),
-                ("chair", (-1.0, 0.9, 0.0), 160.0),
-                ("cabinet", (-1.6, _HY - 0.25, 0.0), 0.0),
-            ),
-            (0.35, 0.3, 0.5),
-        ),
-    ),
-}
 
-BACKGROUNDS: tuple[str, ...] = tuple(BACKGROUND_SPECS)
-#: The background that never appears in training or validation (UfBg test set).
-HELDOUT_BACKGROUND: str = "bg4"
-TRAIN_BACKGROUNDS: tuple[str, ...] = tuple(b for b in BACKGROUNDS if b != HELDOUT_BACKGROUND)
+@functools.cache
+def _background_specs() -> dict[str, Background]:
+    """Every background, built on first use (the clutter is drawn from seeded generators:
+    work that importing this module should not do)."""
+    specs = {
+        "bg0": Background(
+            "bg0",
+            "wooden floor, cream walls, warm ceiling light",
+            floor=TextureSpec("planks", (0.55, 0.36, 0.2), (0.42, 0.26, 0.14), seed=1, repeat=1.0),
+            wall=TextureSpec("plaster", (0.92, 0.88, 0.76), (0.85, 0.8, 0.68), seed=2, repeat=0.5),
+            table=TextureSpec("wood", (0.75, 0.62, 0.45), (0.62, 0.48, 0.32), seed=3),
+            ambient=(0.35, 0.33, 0.3),
+            lights=(
+                LightSpec((0.3, -0.6, 2.4), (0, 0.3, -1), (0.75, 0.7, 0.6)),
+                LightSpec((-1.5, 1.5, 2.2), (0.5, -0.5, -1), (0.25, 0.24, 0.2), directional=True),
+            ),
+            clutter=_make_clutter(
+                10,
+                ("books", "plant", "laptop", "lamp"),
+                (
+                    ("shelf", (0.0, _HY - 0.2, 0.0), 0.0),
+                    ("chair", (-1.1, -0.9, 0.0), 20.0),
+                    ("picture", (-1.2, _HY - 0.02, 1.6), 0.0),
+                ),
+                (0.5, 0.4, 0.3),
+            ),
+        ),
+        "bg1": Background(
+            "bg1",
+            "grey tiled floor, light-blue walls, cool daylight from the side",
+            floor=TextureSpec(
+                "tiles",
+                (0.72, 0.72, 0.74),
+                (0.45, 0.45, 0.48),
+                seed=11,
+                repeat=1.5,
+                reflectance=0.15,
+            ),
+            wall=TextureSpec("plaster", (0.62, 0.75, 0.88), (0.55, 0.68, 0.8), seed=12, repeat=0.5),
+            table=TextureSpec("plaster", (0.9, 0.9, 0.9), (0.82, 0.82, 0.84), seed=13),
+            ambient=(0.3, 0.33, 0.38),
+            lights=(
+                LightSpec((2.0, 0.5, 2.0), (-1, -0.1, -0.6), (0.7, 0.75, 0.85), directional=True),
+                LightSpec((0.0, 0.0, 2.4), (0, 0, -1), (0.3, 0.3, 0.32)),
+            ),
+            clutter=_make_clutter(
+                20,
+                ("vase", "books", "lamp", "books", "plant"),
+                (
+                    ("cabinet", (1.0, _HY - 0.25, 0.0), 0.0),
+                    ("chair", (0.9, -0.9, 0.0), -30.0),
+                    ("plant", (-1.8, 1.8, 0.0), 0.0),
+                    ("picture", (0.3, _HY - 0.02, 1.5), 0.0),
+                ),
+                (0.4, 0.45, 0.55),
+            ),
+        ),
+        "bg2": Background(
+            "bg2",
+            "green carpet, striped wallpaper, two dim lamps",
+            floor=TextureSpec("carpet", (0.2, 0.38, 0.22), (0.13, 0.28, 0.15), seed=21, repeat=2.0),
+            wall=TextureSpec("stripes", (0.85, 0.8, 0.65), (0.7, 0.55, 0.45), seed=22, repeat=2.0),
+            table=TextureSpec("wood", (0.45, 0.3, 0.2), (0.35, 0.22, 0.14), seed=23),
+            ambient=(0.25, 0.24, 0.22),
+            lights=(
+                LightSpec((-0.8, -0.4, 2.0), (0.4, 0.3, -1), (0.55, 0.5, 0.4)),
+                LightSpec((0.9, 0.6, 1.9), (-0.4, -0.4, -1), (0.45, 0.42, 0.35)),
+            ),
+            clutter=_make_clutter(
+                30,
+                ("plant", "books", "vase", "laptop"),
+                (
+                    ("shelf", (-1.3, _HY - 0.2, 0.0), 0.0),
+                    ("shelf", (1.1, _HY - 0.2, 0.0), 0.0),
+                    ("chair", (-0.3, -1.1, 0.0), 0.0),
+                ),
+                (0.55, 0.35, 0.3),
+            ),
+        ),
+        "bg3": Background(
+            "bg3",
+            "concrete floor, brick walls, bright overhead light",
+            floor=TextureSpec(
+                "concrete", (0.6, 0.6, 0.58), (0.48, 0.48, 0.46), seed=31, repeat=0.7
+            ),
+            wall=TextureSpec("bricks", (0.65, 0.3, 0.22), (0.78, 0.75, 0.7), seed=32, repeat=1.5),
+            table=TextureSpec("concrete", (0.35, 0.35, 0.37), (0.28, 0.28, 0.3), seed=33),
+            ambient=(0.38, 0.38, 0.38),
+            lights=(LightSpec((0.0, -0.3, 2.5), (0, 0.1, -1), (0.8, 0.8, 0.8)),),
+            clutter=_make_clutter(
+                40,
+                ("laptop", "books", "lamp"),
+                (
+                    ("cabinet", (-1.2, _HY - 0.25, 0.0), 0.0),
+                    ("cabinet", (0.2, _HY - 0.25, 0.0), 0.0),
+                    ("chair", (1.2, 0.2, 0.0), 90.0),
+                    ("picture", (1.0, _HY - 0.02, 1.7), 0.0),
+                ),
+                (0.35, 0.4, 0.45),
+            ),
+        ),
+        "bg4": Background(
+            "bg4",
+            "black-and-white checker floor, dark red panelled walls, warm orange side light",
+            floor=TextureSpec(
+                "checker", (0.9, 0.9, 0.88), (0.08, 0.08, 0.1), seed=41, repeat=2.0, reflectance=0.2
+            ),
+            wall=TextureSpec("panels", (0.5, 0.1, 0.12), (0.35, 0.06, 0.08), seed=42, repeat=1.0),
+            table=TextureSpec("checker", (0.2, 0.2, 0.22), (0.3, 0.3, 0.32), seed=43),
+            ambient=(0.28, 0.22, 0.18),
+            lights=(
+                LightSpec((-2.0, -0.5, 1.6), (1, 0.2, -0.5), (0.9, 0.6, 0.35), directional=True),
+                LightSpec((0.5, 1.0, 2.3), (0, -0.3, -1), (0.3, 0.25, 0.2)),
+            ),
+            clutter=_make_clutter(
+                50,
+                ("vase", "plant", "books", "vase", "lamp"),
+                (
+                    ("shelf", (0.6, _HY - 0.2, 0.0), 0.0),
+                    ("plant", (1.9, 1.9, 0.0), 0.0),
+                    ("chair", (-1.0, 0.9, 0.0), 160.0),
+                    ("cabinet", (-1.6, _HY - 0.25, 0.0), 0.0),
+                ),
+                (0.35, 0.3, 0.5),
+            ),
+        ),
+    }
+    if tuple(specs) != BACKGROUNDS:
+        raise RuntimeError(f"sim.names.BACKGROUNDS {BACKGROUNDS} != the scene's {tuple(specs)}")
+    return specs
 
 
 def background(name: str) -> Background:
     """The background called ``name``; ValueError naming the valid choices otherwise."""
     try:
-        return BACKGROUND_SPECS[name]
+        return _background_specs()[name]
     except KeyError:
         raise ValueError(
             f"unknown background {name!r}; choose one of {', '.join(BACKGROUNDS)}"

@@ -1,3 +1,4 @@
+import json
 import subprocess
 import sys
 
@@ -18,8 +19,21 @@ def test_module_entry_point_runs() -> None:
     assert r.returncode == 0 and "grasp" in r.stdout
 
 
-#: What building the parser must not load: each command imports these when it runs.
-HEAVY = ("torch", "mujoco", "fastapi", "sqlalchemy", "matplotlib", "cv2", "pydantic", "serial")
+#: What building the parser, or printing any command's help, must not load: each command
+#: imports these when it runs.
+HEAVY = (
+    "numpy",
+    "torch",
+    "mujoco",
+    "fastapi",
+    "sqlalchemy",
+    "matplotlib",
+    "cv2",
+    "pydantic",
+    "serial",
+    "PIL",
+    "onnxruntime",
+)
 
 
 def test_help_imports_no_heavy_module() -> None:
@@ -35,6 +49,27 @@ def test_help_imports_no_heavy_module() -> None:
     r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert "usage: grasp" in r.stdout
     assert r.stdout.strip().splitlines()[-1] == "loaded: []"
+
+
+def test_every_subcommands_help_imports_no_heavy_module() -> None:
+    """The help path of every subcommand, down the whole tree, in one fresh interpreter."""
+    probe = (
+        "import argparse, json, sys\n"
+        "from grasp.cli import build_parser\n"
+        "seen = []\n"
+        "def walk(p, path):\n"
+        "    p.format_help(); seen.append(path)\n"
+        "    for a in p._actions:\n"
+        "        if isinstance(a, argparse._SubParsersAction):\n"
+        "            for name, sub in a.choices.items():\n"
+        "                walk(sub, path + [name])\n"
+        "walk(build_parser(), [])\n"
+        f"print(json.dumps([len(seen), [m for m in {HEAVY!r} if m in sys.modules]]))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    count, loaded = json.loads(r.stdout.strip().splitlines()[-1])
+    assert count > 30  # the walk reached the leaves, not only the top level
+    assert loaded == []
 
 
 def test_every_seed_option_refuses_negatives(capsys) -> None:  # type: ignore[no-untyped-def]

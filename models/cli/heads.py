@@ -7,13 +7,14 @@ import json
 import logging
 import time
 from pathlib import Path
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from core.cliargs import HelpFormatter, add_seed, positive_int
 from core.errors import UserError
 from models.catalog import EXTRA_INPUTS, HEAD_KINDS
+
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -129,6 +130,8 @@ COLLAPSED_SIGMA2 = 1e-3
 
 def _data_uncertainty_stats(du: np.ndarray, evident: np.ndarray | None) -> dict[str, float]:
     """Mean σ² on the validation frames (all, evident, the rest); warns on a collapse."""
+    import numpy as np
+
     out = {"val_data_uncertainty": float(np.mean(du))}
     if evident is not None and evident.any() and (~evident).any():
         out["val_data_uncertainty_evident"] = float(np.mean(du[evident]))
@@ -251,6 +254,7 @@ def _register_calibrate(sub: Any) -> None:
 
 # ---------------------------------------------------------------------------- predict
 def _read_image(path: Path) -> np.ndarray:
+    import numpy as np
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -319,6 +323,8 @@ def _register_predict(sub: Any) -> None:
 
 # --------------------------------------------------------------------------- evaluate
 def _evaluate(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from models.experiment.evaluation import progress_rows
     from models.inference.checkpoint import load_config
     from models.inference.feature_set import load_feature_set
@@ -389,6 +395,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _table1_mask(data: Path, split: str, evident: np.ndarray) -> np.ndarray:
     """Evident frames, or for a GrTj split the frames before the arm halts (segment ≠ H)."""
+    import numpy as np
+
     if not split.startswith("grtj_"):
         return evident
     from sim.dataset import load_split

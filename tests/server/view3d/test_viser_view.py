@@ -6,8 +6,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from server.view3d import viser_view as vv
 from server.runtime.telemetry import Snapshot, snapshot_hub
+from server.view3d import viser_view as vv
 from sim.geometry import quat_to_mat
 from tests.server._fakes import make_snapshot
 
