@@ -77,6 +77,22 @@ def recorded_frames(path: Path) -> list[RecordedFrame]:
     return out
 
 
+def grasp_angles_of(meta: dict[str, str]) -> dict[int, float]:
+    """Class index → grasp angle of the targets the console had (the ``targets`` of the
+    file's ``grasp`` metadata). A file without them (written before they were recorded)
+    gets the simulated arm's defined targets, with a warning."""
+    targets = json.loads(meta.get("targets") or "[]")
+    if targets:
+        return {int(t["index"]): float(t["grasp_angle_deg"]) for t in targets}
+    from hardware.sim_arm import grasp_angles
+
+    log.warning(
+        "the recording names no targets; replay uses the simulated arm's grasp angles %s",
+        grasp_angles(),
+    )
+    return grasp_angles()
+
+
 def _settings(path: Path) -> dict[str, Any]:
     got: dict[str, Any] = {}
     for m in messages(path, topics={"/settings"}):
@@ -176,10 +192,14 @@ def replay(
             raise UserError(f"no trained model in {run_dir}; pass a run folder of grasp train")
         recognizer = load_recognizer(Path(run_dir), seed=seed)
     settings = _settings(path)
+    # Without the grasp angles every decision is "no grasp angle for class k": the
+    # report would say autonomy never acted.
+    angles = grasp_angles_of(meta)
     rec_cfg = WristConfig(
         threshold=float(settings.get("threshold", 0.5)),
         suspend_s=float(settings.get("suspend_s", 3.0)),
         mode="manual" if settings.get("mode") == "manual" else "shared",
+        grasp_angles=angles,
         hysteresis=float(settings.get("hysteresis", 0.0)),
         dwell_frames=int(settings.get("dwell_frames", 1)),
     )
@@ -187,6 +207,7 @@ def replay(
         threshold=rec_cfg.threshold if threshold is None else float(threshold),
         suspend_s=rec_cfg.suspend_s,
         mode=rec_cfg.mode,
+        grasp_angles=angles,
         hysteresis=rec_cfg.hysteresis if hysteresis is None else float(hysteresis),
         dwell_frames=rec_cfg.dwell_frames if dwell_frames is None else int(dwell_frames),
     )
@@ -265,6 +286,7 @@ def replay(
         "reproducible_identical": sum(bool(r["same"]) for r in whole),
         "max_abs_dp": max(dp) if dp else None,
         "mean_abs_dp": float(np.mean(dp)) if dp else None,
+        "grasp_angles": {str(k): v for k, v in sorted(angles.items())},
         "recorded_settings": {
             "threshold": rec_cfg.threshold,
             "dwell_frames": rec_cfg.dwell_frames,

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from grasp.cli import main
+from hardware.sim_arm import grasp_angles as sim_grasp_angles
 from server.recording.replay import replay
 from server.recording.setup import build_recording
 from server.runtime.assembly import build_console
@@ -128,3 +129,18 @@ def test_calibrator_replay_rescores_the_recorded_estimates(tmp_path: Path) -> No
     assert main(["replay", str(path), "--calibrator", str(changed), "--run", str(changed)]) == 2
     with pytest.raises(UserError, match="--calibrator"):
         replay(path, None, calibrator=tmp_path / "nowhere")
+
+
+@pytest.mark.slow
+def test_replay_through_the_recorded_model_acts_when_the_console_did(tmp_path: Path) -> None:
+    """The recording's own model at its own settings (θ, dwell, hysteresis and the grasp
+    angles of its targets) turns the wrist at the times, and to the classes, the console
+    did: autonomy was not "never" for want of grasp angles."""
+    path = record_run(tmp_path, model="bmlp", targets=[2, 0])
+    r = replay(path, CHECKPOINTS / "bmlp")
+    assert r["grasp_angles"] == {str(k): a for k, a in sim_grasp_angles().items()}
+    # "rotating to 90° for class 2": the class the console turned the wrist to
+    console = [(round(a["t"], 6), int(a["reason"].rsplit(" ", 1)[1])) for a in r["console_acted"]]
+    assert console, "the console never acted on this run"
+    for trace in ("recorded_acted", "replay_acted"):
+        assert [(round(a["t"], 6), a["target"]) for a in r[trace]] == console, trace
