@@ -1,6 +1,7 @@
 """What the dashboard shows of a recording: one time axis with the camera frames, p̂ and
-the uncertainties, the wrist (commanded and actual), autonomy, key presses and marks;
-and the camera frame nearest a time."""
+the uncertainties, the wrist (commanded and actual), autonomy, key presses, the session's
+marks and counting errors (after undo, as the session detail counts them); and the camera
+frame nearest a time."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ def timeline(path: Path) -> dict[str, Any]:
     wrist: dict[str, list[Any]] = {"t": [], "commanded": [], "actual": []}
     autonomy: list[dict[str, Any]] = []
     keys: list[dict[str, Any]] = []
-    marks: list[dict[str, Any]] = []
+    study: list[dict[str, Any]] = []
     for m in messages(path, topics=TIMELINE_TOPICS):
         if t0 is None:
             t0 = m.log_time
@@ -67,10 +68,11 @@ def timeline(path: Path) -> dict[str, Any]:
                 keys.append(
                     {"t": t, "type": d["type"], "key": d.get("key"), "source": d.get("source")}
                 )
-        elif m.topic == "/study" and d["kind"] not in ("start", "stop"):
-            marks.append({"t": t, "kind": d["kind"], "session_t": d["t"], "data": d["data"]})
+        elif m.topic == "/study":
+            study.append({"t": t, "kind": d["kind"], "session_t": d["t"], "data": d["data"]})
     if t0 is None:
         raise UserError(f"{path} holds no messages")
+    marks, undone, errors = live_study_events(study)
     out = {
         "start_ns": t0,
         "duration_s": max([0.0, *frames, *wrist["t"], *est["t"]]),
@@ -81,12 +83,40 @@ def timeline(path: Path) -> dict[str, Any]:
         "autonomy": autonomy,
         "keys": keys,
         "marks": marks,
+        "undone_marks": undone,
+        "counting_errors": errors,
     }
     with _cache_lock:
         if len(_cache) > 8:
             _cache.clear()
         _cache[key] = out
     return out
+
+
+def live_study_events(
+    events: list[dict[str, Any]],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]]]:
+    """(live marks, undone marks, live counting errors) of a file's ``/study`` events.
+
+    An undo cancels the newest live mark or counting error of the session (the study
+    service's rule; its ``data.kind`` names which), so replaying the file's events in
+    order with a stack gives the marks the session detail counts. An undo whose target
+    is in an earlier file of a resumed session finds nothing of this file to cancel.
+    """
+    stack: list[dict[str, Any]] = []
+    undone: list[dict[str, Any]] = []
+    for e in events:
+        if e["kind"] in ("mark", "counting_error"):
+            stack.append(e)
+        elif e["kind"] == "undo" and stack:
+            kind = e["data"].get("kind") if isinstance(e["data"], dict) else None
+            if kind is None or stack[-1]["kind"] == kind:
+                gone = stack.pop()
+                if gone["kind"] == "mark":
+                    undone.append({**gone, "undone_t": e["t"]})
+    marks = [e for e in stack if e["kind"] == "mark"]
+    errors = [e for e in stack if e["kind"] == "counting_error"]
+    return marks, undone, errors
 
 
 def frame_at(path: Path, t: float) -> tuple[bytes, str]:

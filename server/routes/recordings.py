@@ -83,6 +83,10 @@ class StudyMark(BaseModel):
     data: dict[str, Any]
 
 
+class UndoneMark(StudyMark):
+    undone_t: float = Field(description="when the undo that cancelled it came (file seconds)")
+
+
 class RecordingTimeline(BaseModel):
     """``GET /api/sessions/{id}/recordings/{n}/timeline``: every series on seconds since
     the recording's first message (``server/recording/review.py``)."""
@@ -96,7 +100,9 @@ class RecordingTimeline(BaseModel):
     wrist: WristSeries
     autonomy: list[AutonomyChange]
     keys: list[KeyPress]
-    marks: list[StudyMark]
+    marks: list[StudyMark] = Field(description="the session's live marks (undone ones left out)")
+    undone_marks: list[UndoneMark] = Field(description="marks an undo cancelled")
+    counting_errors: list[StudyMark] = Field(description="live counting errors")
 
 
 #: Models the browser uses (``server/wire/tsgen.py`` generates their TypeScript types).
@@ -107,6 +113,7 @@ API_MODELS: tuple[type[BaseModel], ...] = (
     AutonomyChange,
     KeyPress,
     StudyMark,
+    UndoneMark,
     RecordingTimeline,
 )
 

@@ -139,3 +139,42 @@ def test_a_replay_in_the_console_is_marked_as_one(
         server.stop()
         backend.stop()
         auth.close()
+
+
+def test_undone_marks_are_not_drawn_as_marks(
+    page: Any, served: StudyServed, artifacts: Path
+) -> None:
+    """Enter ×3, U, Enter ×4, S, then Detail: the recording chart draws the session's six
+    marks, as the detail chart does, and the undone one apart."""
+    from playwright.sync_api import expect
+
+    pid = served.api().post("/api/participants", json={"code": "P01"}).json()["id"]
+    sign_in(page, served.url, "clara", f"/dashboard.html?participant={pid}")
+    expect(page.get_by_test_id("schedule")).to_be_visible(timeout=TIMEOUT_MS)
+    page.get_by_test_id("start-next").click()
+    panel = page.get_by_test_id("run-panel")
+    expect(panel).to_have_attribute("data-status", "running", timeout=TIMEOUT_MS)
+    sid = int(panel.get_attribute("data-session-id") or 0)
+    action = page.get_by_test_id("run-instruction")
+    for n in (1, 2, 3):
+        page.keyboard.press("Enter")
+        expect(action).to_have_attribute("data-action", str(n), timeout=TIMEOUT_MS)
+    page.keyboard.press("u")
+    expect(action).to_have_attribute("data-action", "2", timeout=TIMEOUT_MS)
+    for n in (3, 4, 5, 6):
+        page.keyboard.press("Enter")
+        expect(action).to_have_attribute("data-action", str(n), timeout=TIMEOUT_MS)
+    page.keyboard.press("s")
+    expect(panel).to_have_attribute("data-status", "completed", timeout=TIMEOUT_MS)
+
+    page.get_by_test_id(f"detail-{sid}").click()
+    expect(page.get_by_test_id("detail-trace")).to_have_attribute(
+        "data-marks", "6", timeout=TIMEOUT_MS
+    )
+    review = page.get_by_test_id("rec-review")
+    expect(review).to_have_attribute("data-ready", "true", timeout=TIMEOUT_MS)
+    expect(review).to_have_attribute("data-marks", "6")
+    expect(review).to_have_attribute("data-undone-marks", "1")
+    expect(review).to_have_attribute("data-counting-errors", "0")
+    expect(page.get_by_test_id("rec-legend")).to_contain_text("undone")
+    review.screenshot(path=str(artifacts / "recording-review-undo.png"))

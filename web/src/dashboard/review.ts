@@ -82,6 +82,8 @@ export class RecordingReview {
     this.host.dataset["frames"] = String(tl.frames.length);
     this.host.dataset["keys"] = String(tl.keys.length);
     this.host.dataset["marks"] = String(tl.marks.length);
+    this.host.dataset["undoneMarks"] = String(tl.undone_marks.length);
+    this.host.dataset["countingErrors"] = String(tl.counting_errors.length);
     this.host.dataset["complete"] = String(tl.complete);
     this.scrub.min = "0";
     this.scrub.max = String(tl.duration_s);
@@ -151,17 +153,33 @@ export class RecordingReview {
               ctx.save();
               const top = u.bbox.top;
               const bottom = top + u.bbox.height;
-              ctx.lineWidth = 1;
-              ctx.strokeStyle = "#ef4444";
-              ctx.setLineDash([4, 4]);
-              for (const m of tl.marks) {
-                const x = u.valToPos(m.t, "x", true);
+              const vline = (t: number): void => {
+                const x = u.valToPos(t, "x", true);
                 ctx.beginPath();
                 ctx.moveTo(x, top);
                 ctx.lineTo(x, bottom);
                 ctx.stroke();
-              }
+              };
+              // undone marks: faint grey dots, so a reviewer sees the correction
+              ctx.lineWidth = 1;
+              ctx.strokeStyle = "rgba(128,128,128,0.45)";
+              ctx.setLineDash([1, 4]);
+              for (const m of tl.undone_marks) vline(m.t);
+              // the session's marks (after undo): red dashes, as in the detail chart
+              ctx.strokeStyle = "#ef4444";
+              ctx.setLineDash([4, 4]);
+              for (const m of tl.marks) vline(m.t);
               ctx.setLineDash([]);
+              // counting errors: amber triangles along the top
+              ctx.fillStyle = "#f59e0b";
+              for (const c of tl.counting_errors) {
+                const x = u.valToPos(c.t, "x", true);
+                ctx.beginPath();
+                ctx.moveTo(x - 4, top);
+                ctx.lineTo(x + 4, top);
+                ctx.lineTo(x, top + 7);
+                ctx.fill();
+              }
               ctx.fillStyle = "#3b82f6";
               for (const k of tl.keys) {
                 if (k.type !== "keydown") continue;

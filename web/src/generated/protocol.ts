@@ -538,6 +538,15 @@ export interface StudyMark {
   data: Record<string, unknown>;
 }
 
+export interface UndoneMark {
+  t: number;
+  kind: string;
+  session_t: number;
+  data: Record<string, unknown>;
+  /** when the undo that cancelled it came (file seconds) */
+  undone_t: number;
+}
+
 /**
  * ``GET /api/sessions/{id}/recordings/{n}/timeline``: every series on seconds since
  * the recording's first message (``server/recording/review.py``).
@@ -554,7 +563,12 @@ export interface RecordingTimeline {
   wrist: WristSeries;
   autonomy: AutonomyChange[];
   keys: KeyPress[];
+  /** the session's live marks (undone ones left out) */
   marks: StudyMark[];
+  /** marks an undo cancelled */
+  undone_marks: UndoneMark[];
+  /** live counting errors */
+  counting_errors: StudyMark[];
 }
 
 export type ControlMessage = KeyDown | KeyUp | Heartbeat | ReleaseAll | SelectTarget | ScriptedRun | StopRun | EmergencyStop | Rearm;
