@@ -5,6 +5,7 @@ presets, plain words instead of server jargon, and the favicon."""
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -144,6 +145,17 @@ def test_the_console_says_a_study_session_runs_and_which_mode_it_set(
         expect(tid(page, "study-banner-text")).to_contain_text(f"P01 · #1 · {mode} control")
         expect(tid(page, "study-banner-text")).to_contain_text(f"set the console to {mode} mode")
         expect(tid(page, f"mode-{mode}")).to_have_attribute("aria-checked", "true")
+        # Mode, θ and model are the session's protocol: locked while it runs, and the
+        # server refuses a change that comes anyway (docs/study.md).
+        other = "shared" if mode == "manual" else "manual"
+        expect(tid(page, "settings-lock")).to_be_visible(timeout=TIMEOUT_MS)
+        for name in (f"mode-{other}", "theta-slider", "theta-input", "model-select"):
+            expect(tid(page, name)).to_be_disabled()
+        expect(tid(page, f"mode-{other}")).to_have_attribute(
+            "title", re.compile("stop the session to change them")
+        )
+        r = api.put("/api/settings", json={"mode": other})
+        assert r.status_code == 409 and "is running" in r.json()["detail"]
         for _ in range(6):
             api.post(f"/api/sessions/{s['id']}/mark")
         api.post(f"/api/sessions/{s['id']}/stop")
@@ -152,7 +164,8 @@ def test_the_console_says_a_study_session_runs_and_which_mode_it_set(
         expect(tid(page, "study-banner-text")).to_contain_text(
             f"stays in {mode} mode (set by the session)"
         )
-        other = "shared" if mode == "manual" else "manual"
+        expect(tid(page, "settings-lock")).to_be_hidden(timeout=TIMEOUT_MS)
+        expect(tid(page, f"mode-{other}")).to_be_enabled()
         tid(page, f"mode-{other}").click()
         expect(banner).to_be_hidden(timeout=TIMEOUT_MS)
 

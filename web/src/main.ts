@@ -177,7 +177,13 @@ function main(me: Me | null): void {
   window.setInterval(() => void record.refresh(), 5000); // sessions start and stop it too
   const rate = new RateMeter();
   const status = byTestId("settings-status");
-  const banner = new StudyBanner();
+  const banner = new StudyBanner((s) =>
+    settings.lock(
+      s === null
+        ? null
+        : `study session ${s.participant_code} #${s.ordinal + 1} (${s.mode} control) is running: mode, θ, model and override hold stay as it started them; stop the session to change them`,
+    ),
+  );
   let loopHz: number | null = null;
 
   // The control socket and its heartbeats live in a Web Worker (control_channel.ts).

@@ -3,7 +3,7 @@
 // the values the loop actually uses come back in telemetry and are shown unless the
 // operator is editing that control right now.
 
-import { putSettings } from "./api";
+import { getSettings, putSettings } from "./api";
 import { byTestId, setText } from "./dom";
 import { LIMITS, MODEL_NAMES } from "./wire";
 import type { Mode, ModelName, Settings, SettingsUpdate } from "./wire";
@@ -26,6 +26,8 @@ export class SettingsPanel {
   private readonly status = byTestId("settings-status");
   private readonly modeButtons = [byTestId("mode-shared"), byTestId("mode-manual")];
   private readonly effective = byTestId("effective-theta");
+  private readonly lockNote = byTestId("settings-lock");
+  private locked: string | null = null;
   private thetaTimer: number | null = null;
   private inFlight = 0;
   private mode: Mode = "shared";
@@ -86,6 +88,27 @@ export class SettingsPanel {
         b.blur();
       });
     }
+  }
+
+  /** While a study session runs its mode, θ, model and override hold are its protocol:
+   *  the server refuses changes (docs/study.md), so the controls are disabled with the
+   *  reason. ``null`` unlocks them (observers' controls stay disabled). */
+  lock(reason: string | null): void {
+    if (reason === this.locked) return;
+    this.locked = reason;
+    const readOnly = document.body.classList.contains("observer");
+    const controls = [...this.modeButtons, this.slider, this.number, this.suspend, this.model] as (
+      | HTMLButtonElement
+      | HTMLInputElement
+      | HTMLSelectElement
+    )[];
+    for (const c of controls) {
+      c.disabled = readOnly || reason !== null;
+      if (reason !== null) c.title = reason;
+      else c.removeAttribute("title");
+    }
+    this.lockNote.hidden = reason === null;
+    this.lockNote.title = reason ?? "";
   }
 
   /** Values from GET/PUT /api/settings (and the telemetry hello). */
@@ -164,6 +187,12 @@ export class SettingsPanel {
       .catch((e: unknown) => {
         this.inFlight--;
         this.setStatus(`not saved: ${e instanceof Error ? e.message : String(e)}`, true);
+        // show what is in force again (a refused mode click must not look applied)
+        getSettings()
+          .then((s) => {
+            if (!this.busy) this.apply(s);
+          })
+          .catch(() => {});
       });
   }
 

@@ -17,7 +17,8 @@ export class StudyBanner {
   private available = true;
   private inFlight = false;
 
-  constructor() {
+  /** ``onRunning`` hears the running session (or null) after each poll. */
+  constructor(private readonly onRunning: (s: CurrentSession | null) => void = () => {}) {
     this.ok.addEventListener("click", () => {
       this.ended = null;
       this.render();
@@ -42,6 +43,7 @@ export class StudyBanner {
         if (s !== null) this.ended = null;
         this.running = s;
         this.render();
+        this.onRunning(s);
       })
       .catch((e: unknown) => {
         // 503: no study storage on this server; 401/403: not for this user.
@@ -57,7 +59,7 @@ export class StudyBanner {
     const e = this.ended;
     this.ok.hidden = r !== null || e === null;
     if (r !== null) {
-      let msg = `Study session running: ${r.participant_code} · #${r.ordinal + 1} · ${r.mode} control. The session set the console to ${r.mode} mode.`;
+      let msg = `Study session running: ${r.participant_code} · #${r.ordinal + 1} · ${r.mode} control. The session set the console to ${r.mode} mode; mode, θ and model stay locked until it stops.`;
       if (this.consoleMode !== null && this.consoleMode !== r.mode) {
         msg += ` The console is now in ${this.consoleMode} mode: this session's times no longer follow its protocol.`;
       }

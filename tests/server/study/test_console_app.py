@@ -39,3 +39,47 @@ def test_console_app_runs_a_session_in_its_mode(
         console.loop.close_devices()
     assert kinds[0] == "start" and kinds[-1] == "stop"
     assert "settings" in kinds and "wrist" in kinds and "estimate" in kinds
+
+
+def test_mode_theta_and_model_cannot_change_while_a_session_runs(
+    db: Database, service: StudyService, clock: FakeClock
+) -> None:
+    """A session switched to manual part-way (or given another θ or model) would count
+    as its protocol's condition: the console refuses the change while it runs, audits the
+    refusal, and allows it again after Stop."""
+    console, _arm = make_console(mode="manual")
+    console.loop.clock = clock
+    auth = add_users(db)
+    app = create_app(console, auth=auth)
+    attach_study(app, service)
+    try:
+        with TestClient(app) as c:
+            r = c.post("/api/login", json={"username": "clara", "password": USERS["clara"][0]})
+            c.headers["Authorization"] = f"Bearer {r.json()['token']}"
+            pid = c.post("/api/participants", json={"code": "P00"}).json()["id"]  # shared first
+            s = c.post("/api/sessions", json={"participant_id": pid}).json()
+            assert s["mode"] == "shared" and console.get_settings().mode == "shared"
+            before = c.get("/api/settings").json()
+            for change in ({"mode": "manual"}, {"threshold": 0.7}, {"model": "bgru"}):
+                r = c.put("/api/settings", json=change)
+                assert r.status_code == 409, change
+                assert "P00 #1 (shared control) is running" in r.json()["detail"]
+                assert "Stop the session" in r.json()["detail"]
+            assert c.get("/api/settings").json() == before
+            assert console.unit.config.mode == "shared"
+            # the value already in force is no change: accepted
+            assert c.put("/api/settings", json={"mode": "shared"}).status_code == 200
+            for _ in range(6):
+                c.post(f"/api/sessions/{s['id']}/mark")
+            done = c.post(f"/api/sessions/{s['id']}/stop").json()
+            assert done["status"] == "completed"
+            r = c.put("/api/settings", json={"mode": "manual"})
+            assert r.status_code == 200 and r.json()["mode"] == "manual"
+    finally:
+        console.loop.close_devices()
+    refused = auth.audit.entries(action="settings.refused")[::-1]  # oldest first
+    assert [(e.detail or {})["wanted"] for e in refused] == [
+        {"mode": "manual"},
+        {"threshold": 0.7},
+        {"model": "bgru"},
+    ]
