@@ -325,11 +325,17 @@ def _register_predict(sub: Any) -> None:
 def _evaluate(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from models.experiment.evaluation import progress_rows
+    from models.experiment.evaluation import PROGRESS_BINS, progress_label, progress_rows
     from models.inference.checkpoint import load_config
     from models.inference.feature_set import load_feature_set
     from models.inference.recognizer import load_recognizer
-    from models.metrics.classification import accuracy, calibration_errors, trial_progress
+    from models.metrics.classification import (
+        accuracy,
+        accuracy_by_progress,
+        calibration_errors,
+        trial_progress,
+    )
+    from models.metrics.gesture import GestureRule
 
     config = load_config(args.run)
     _check_data(args.data)
@@ -346,26 +352,43 @@ def _evaluate(args: argparse.Namespace) -> int:
         conf = ev.p_calibrated if config.head.bayesian else ev.confidence
         ece, mce = calibration_errors(conf[defined], correct[defined])
         evident = fs.evident if fs.evident is not None else np.ones(len(fs), bool)
-        table1 = _table1_mask(args.data, split, evident)
-        by_progress: dict[str, dict[str, float]] = {}
+        grtj: dict[str, Any] = {}
         if split.startswith("grtj_"):
+            motion, table1 = _grtj_masks(args.data, split)
+            motion, table1 = motion & defined, table1 & defined
             trial = np.zeros(len(fs), np.int64)
             for k, idx in enumerate(fs.trials):
                 trial[idx] = k
-            got = progress_rows(ev.target, fs.targets, trial_progress(trial), defined & table1)
-            by_progress = {b: {"accuracy": a, "frames": n} for b, (a, n) in got.items()}
+            got = progress_rows(ev.target, fs.targets, trial_progress(trial), motion)
+            _, counts = accuracy_by_progress(
+                fs.targets, fs.targets, trial_progress(trial), table1, PROGRESS_BINS
+            )
+            from_t0 = {progress_label(k): int(c) for k, c in enumerate(counts)}
+            grtj = {
+                "accuracy_all_motion": accuracy(ev.target, fs.targets, motion),
+                "frames_table1": int(table1.sum()),
+                "frames_all_motion": int(motion.sum()),
+                "gesture_rule": GestureRule().to_dict(),
+                "accuracy_by_progress": {
+                    b: {"accuracy": a, "frames": n, "frames_from_gesture": from_t0[b]}
+                    for b, (a, n) in got.items()
+                },
+            }
+        else:
+            table1 = defined & evident
         rows.append(
             {
                 "split": split,
                 "frames": len(fs),
                 "accuracy": accuracy(ev.target, fs.targets, defined),
                 "accuracy_evident": accuracy(ev.target, fs.targets, defined & evident),
-                # Table I's frames: evident (SyTj) or arm moving toward the target (GrTj).
+                # Table I's frames: evident (SyTj), or from the recognised gesture while the
+                # arm moves toward the target (GrTj).
                 "accuracy_table1": accuracy(ev.target, fs.targets, defined & table1),
                 "ece": ece,
                 "mce": mce,
                 "mean_confidence": float(np.mean(conf)) if len(conf) else float("nan"),
-                **({"accuracy_by_progress": by_progress} if by_progress else {}),
+                **grtj,
             }
         )
     result = {"run": str(args.run), "model": config.kind, "T": T, "seed": args.seed, "splits": rows}
@@ -383,26 +406,37 @@ def _evaluate(args: argparse.Namespace) -> int:
                 f"{r['accuracy_evident']:>9.3f}{r['accuracy_table1']:>10.3f}"
                 f"{r['ece']:>8.3f}{r['mce']:>8.3f}"
             )
-        print("acc(T.I): Table I's frames — evident (SyTj), arm moving toward the target (GrTj)")
+        rule = GestureRule()
+        print(
+            "acc(T.I): Table I's frames — evident (SyTj); GrTj: from the recognised gesture\n"
+            f"(t = 0: forearm speed >= {rule.speed:g} m/s held for {rule.min_duration:g} s) "
+            "while the arm moves toward the target"
+        )
         for r in rows:
             if "accuracy_by_progress" in r:
-                print(f"\n{r['split']}: acc(T.I) by trial progress (0 = first frame, 1 = last)")
-                print(f"{'progress':<10}{'frames':>8}{'acc':>8}")
+                print(
+                    f"\n{r['split']}: acc(T.I) {r['accuracy_table1']:.3f} on "
+                    f"{r['frames_table1']} frames; all motion (from the first frame) "
+                    f"{r['accuracy_all_motion']:.3f} on {r['frames_all_motion']} frames"
+                )
+                print("all motion by trial progress (0 = first frame, 1 = last)")
+                print(f"{'progress':<10}{'frames':>8}{'from t=0':>10}{'acc':>8}")
                 for b, v in r["accuracy_by_progress"].items():
-                    print(f"{b:<10}{v['frames']:>8}{v['accuracy']:>8.3f}")
+                    print(
+                        f"{b:<10}{v['frames']:>8}{v['frames_from_gesture']:>10}"
+                        f"{v['accuracy']:>8.3f}"
+                    )
     return 0
 
 
-def _table1_mask(data: Path, split: str, evident: np.ndarray) -> np.ndarray:
-    """Evident frames, or for a GrTj split the frames before the arm halts (segment ≠ H)."""
-    import numpy as np
-
-    if not split.startswith("grtj_"):
-        return evident
+def _grtj_masks(data: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
+    """A GrTj split's frames while the arm moves (all motion, from the trial's first frame)
+    and Table I's frames (the same from the recognised gesture on), from its labels."""
+    from models.experiment.evaluation import accuracy_mask, all_motion_mask
     from sim.dataset import load_split
 
-    seg = np.asarray(load_split(data, split).labels["segment"]).astype(str)
-    return np.asarray(seg != "H", dtype=bool)
+    labels = load_split(data, split).labels
+    return all_motion_mask(labels), accuracy_mask("GrTj", labels)
 
 
 def _register_evaluate(sub: Any) -> None:

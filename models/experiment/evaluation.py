@@ -15,10 +15,16 @@ Clean     SyTj ``clean``                  evident (segment E)
 Noisy     SyTj ``noisy`` (80 % artifacts)  evident
 UfBg      SyTj ``ufbg`` (held-out bg)     evident
 UdTg      SyTj ``udtg`` (unknown objects)  — (no defined target: used for Figs. 5–6)
-GrTj      human-like ``grtj_clean``        arm moving toward the target (not ``H``)
+GrTj      human-like ``grtj_clean``        from the recognised gesture (t = 0,
+                                          :mod:`models.metrics.gesture`) while the
+                                          arm moves toward the target (not ``H``)
 InSf      SyTj ``clean``, models trained  evident
           on ``insf_train``
 ========  ==============================  ===========================================
+
+The GrTj frames Table I counted before t = 0 was the recognised gesture (every frame
+not in ``H``) are kept beside it as "GrTj, all motion" (``grtj_gesture`` in the metrics),
+and the accuracy by reach progress is computed over them.
 
 ECE/MCE (Table II) use all frames of a set. The GrTj models are trained on the human-like
 training split, as in the paper; the extra-sensing models add the arm velocity to the
@@ -59,15 +65,19 @@ from models.metrics.classification import (
     trial_progress,
 )
 from models.metrics.decision import BinnedCurve, sweep_thresholds
+from models.metrics.gesture import GestureRule, recognised_by_trial
 
 __all__ = [
     "ACCURACY_SETS",
     "CALIBRATION_SETS",
     "DECISION_SETS",
+    "LABEL_COLUMNS",
     "FrameResults",
     "accuracy_mask",
+    "all_motion_mask",
     "compute_metrics",
     "frame_groups",
+    "gesture_mask",
     "make_figures",
 ]
 
@@ -84,6 +94,9 @@ ACCURACY_SETS = ("Clean", "Noisy", "UfBg", "GrTj", "InSf")
 CALIBRATION_SETS = ("Clean", "Noisy", "UfBg", "GrTj", "InSf")
 DECISION_SETS = ("Clean", "Noisy", "UfBg", "GrTj")
 UNCERTAINTY_MEASURES = ("entropy", "mutual_info", "data_uncertainty")
+#: The label columns :func:`compute_metrics` and :func:`make_figures` read (GrTj's gesture
+#: is recognised on ``speed`` over ``time``).
+LABEL_COLUMNS = ("trial", "target", "evident", "segment", "distance", "artifact", "speed", "time")
 
 
 @dataclass
@@ -132,12 +145,31 @@ def _col(labels: Mapping[str, Any], name: str, n: int) -> NDArray[Any]:
     return a
 
 
+def all_motion_mask(labels: Mapping[str, Any]) -> NDArray[np.bool_]:
+    """GrTj frames while the arm moves toward the target, from the trial's first frame on:
+    every segment except ``H`` (the arm halted in front of the object). Table I's GrTj
+    frames before t = 0 was the recognised gesture ("GrTj, all motion")."""
+    n = len(np.asarray(labels["target"]))
+    return np.asarray(_col(labels, "segment", n) != "H", dtype=bool)
+
+
+def gesture_mask(labels: Mapping[str, Any]) -> NDArray[np.bool_]:
+    """Frames at or after the moment the reach-to-grasp gesture is recognised (t = 0), by
+    the fixed causal speed rule of :mod:`models.metrics.gesture` on the ``speed`` and
+    ``time`` labels, each trial on its own."""
+    n = len(np.asarray(labels["target"]))
+    return recognised_by_trial(
+        _col(labels, "trial", n), _col(labels, "speed", n), _col(labels, "time", n)
+    )
+
+
 def accuracy_mask(set_name: str, labels: Mapping[str, Any]) -> NDArray[np.bool_]:
-    """Frames Table I counts: evident frames (SyTj), or frames while the arm moves toward
-    the target (GrTj: every segment except ``H``, the arm halted in front of the object)."""
+    """Frames Table I counts: evident frames (SyTj), or for GrTj the frames from the
+    recognised gesture on (t = 0, :func:`gesture_mask`) while the arm moves toward the
+    target (:func:`all_motion_mask`)."""
     n = len(np.asarray(labels["target"]))
     if set_name == "GrTj":
-        return np.asarray(_col(labels, "segment", n) != "H", dtype=bool)
+        return all_motion_mask(labels) & gesture_mask(labels)
     return np.asarray(_col(labels, "evident", n), dtype=bool)
 
 
@@ -179,9 +211,10 @@ def compute_metrics(
     """The ``metrics`` dict (schema in docs/evaluation.md) from per-frame results.
 
     ``results[set][model]``; ``labels_by_set[set]`` needs ``target`` (−1 = undefined),
-    ``trial``, ``evident`` and, for GrTj, ``segment``. ``class_orientation[c]`` is the grasp
-    angle of class ``c`` (the decision rule compares angles). ``extra_sensing[model]`` are
-    the GrTj results of the models fed image features + arm velocity.
+    ``trial``, ``evident`` and, for GrTj, ``segment``, ``speed`` and ``time``.
+    ``class_orientation[c]`` is the grasp angle of class ``c`` (the decision rule compares
+    angles). ``extra_sensing[model]`` are the GrTj results of the models fed image features
+    + arm velocity.
     """
     orient = np.asarray(class_orientation, dtype=np.float64)
     metrics: dict[str, Any] = {
@@ -255,6 +288,7 @@ def compute_metrics(
         metrics["accuracy_by_progress"]["GrTj"] = progress_block(
             results["GrTj"], labels_by_set["GrTj"]
         )
+        metrics["grtj_gesture"] = gesture_block(results["GrTj"], labels_by_set["GrTj"])
     if extra_sensing:
         lab = labels_by_set["GrTj"]
         target = np.asarray(lab["target"], dtype=np.int64)
@@ -295,11 +329,12 @@ def progress_rows(
 def progress_block(
     per_model: Mapping[str, FrameResults], labels: Mapping[str, Any]
 ) -> dict[str, Any]:
-    """Accuracy on Table I's GrTj frames by trial progress:
-    ``{"frames": {bin: n}, "accuracy": {model: {bin: acc}}}`` (bins without frames left out).
-    """
+    """Accuracy on the GrTj frames while the arm moves (all motion, from the trial's first
+    frame) by trial progress: ``{"frames": {bin: n}, "frames_from_gesture": {bin: n},
+    "accuracy": {model: {bin: acc}}}``; ``frames_from_gesture`` counts the frames of each
+    bin that Table I counts (from t = 0). Bins without frames are left out."""
     target = np.asarray(labels["target"], dtype=np.int64)
-    mask = accuracy_mask("GrTj", labels) & (target >= 0)
+    mask = all_motion_mask(labels) & (target >= 0)
     progress = trial_progress(np.asarray(labels["trial"]))
     rows = {
         m: progress_rows(per_model[m].pred, target, progress, mask)
@@ -307,9 +342,54 @@ def progress_block(
         if m in per_model
     }
     frames = {b: n for b, (_, n) in next(iter(rows.values()), {}).items()}
+    _, from_gesture = accuracy_by_progress(
+        target, target, progress, mask & gesture_mask(labels), PROGRESS_BINS
+    )
     return {
         "frames": frames,
+        "frames_from_gesture": {
+            progress_label(k): int(from_gesture[k])
+            for k in range(PROGRESS_BINS)
+            if progress_label(k) in frames
+        },
         "accuracy": {m: {b: a for b, (a, _) in r.items()} for m, r in rows.items()},
+    }
+
+
+def gesture_block(
+    per_model: Mapping[str, FrameResults], labels: Mapping[str, Any]
+) -> dict[str, Any]:
+    """Table I's GrTj frames from the recognised gesture beside the earlier all-motion
+    frames: the rule, how many trials it recognised and when (seconds after the trial's
+    first frame), the frame counts and each model's accuracy on all-motion frames."""
+    target = np.asarray(labels["target"], dtype=np.int64)
+    defined = target >= 0
+    motion = all_motion_mask(labels) & defined
+    recognised = gesture_mask(labels)
+    trial = np.asarray(labels["trial"])
+    time = np.asarray(labels["time"], dtype=np.float64)
+    onsets = []
+    trials = np.unique(trial)
+    for k in trials:
+        rows = np.flatnonzero(trial == k)
+        hit = rows[recognised[rows]]
+        if hit.size:
+            onsets.append(float(time[hit[0]] - time[rows[0]]))
+    return {
+        "rule": GestureRule().to_dict(),
+        "trials": len(trials),
+        "trials_recognised": len(onsets),
+        "onset_s": {
+            "median": float(np.median(onsets)) if onsets else None,
+            "max": float(np.max(onsets)) if onsets else None,
+        },
+        "frames": {
+            "from_gesture": int((motion & recognised).sum()),
+            "all_motion": int(motion.sum()),
+        },
+        "accuracy_all_motion": {
+            m: accuracy(per_model[m].pred, target, motion) for m in MODELS if m in per_model
+        },
     }
 
 

@@ -24,7 +24,13 @@ from pathlib import Path
 from typing import Any
 
 from core.errors import UserError
-from models.experiment.evaluation import SET_SPLITS, FrameResults, compute_metrics, make_figures
+from models.experiment.evaluation import (
+    LABEL_COLUMNS,
+    SET_SPLITS,
+    FrameResults,
+    compute_metrics,
+    make_figures,
+)
 from models.experiment.executor import Executor, LocalExecutor, Unit
 from models.experiment.report import MODELS
 from models.experiment.units import (
@@ -43,6 +49,8 @@ from models.experiment.units import (
     recorded_seconds,
     recorded_split_seconds,
     render_split,
+    robustness_path,
+    robustness_run,
     train_run,
 )
 
@@ -237,6 +245,24 @@ def plan_experiment(
                 last = f"calibrate:{run}"
             tests = tuple(dict.fromkeys(features[split] for _, split in regime.tests))
             units.append(Unit(f"evaluate:{run}", evaluate_run, (spec,), after=(last, *tests)))
+    # The corruption benchmark of the calibrated models trained on all data; it reads the
+    # Clean and UfBg frames, and keeps its result when one of the same settings is there.
+    bench = [s for s in specs if s.regime.name == REGIMES[0].name and s.bayesian]
+    if bench:
+        planned = {u.key for u in units}
+        bench_after = [f"calibrate:{s.run_dir}" for s in bench] + [
+            rendered[sp] for sp in ("clean", "ufbg") if sp in rendered
+        ]
+        runs = tuple((s.model, str(s.run_dir)) for s in bench)
+        units.append(
+            Unit(
+                f"robustness:{work}",
+                robustness_run,
+                (work, root, ref, runs, preset, int(seed), progress),
+                cpus=ref.threads,
+                after=tuple(k for k in bench_after if k in planned),
+            )
+        )
     return ExperimentPlan(
         preset=preset,
         work=out,
@@ -306,9 +332,7 @@ def finish_experiment(
     labels_by_set: dict[str, dict[str, Any]] = {}
     for name, split in SET_SPLITS.items():
         lab = load_split(plan.data_root, split).labels
-        labels_by_set[name] = {
-            k: lab[k] for k in ("trial", "target", "evident", "segment", "distance", "artifact")
-        }
+        labels_by_set[name] = {k: lab[k] for k in LABEL_COLUMNS}
     orientation = [o.grasp_angle_deg for o in scene.DEFINED_TARGETS]
     run_info: dict[str, Any] = {
         "preset": plan.preset.name,
@@ -335,12 +359,31 @@ def finish_experiment(
     out = Path(report_dir) if report_dir is not None else plan.work
     out.mkdir(parents=True, exist_ok=True)
     figs = make_figures(out, results, labels_by_set, metrics)
+    figs.update(_robustness(plan, metrics, out))
     timings = _stage_seconds(plan)
     timings["report"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - plan.started
     metrics["run"]["seconds"] = {k: round(v, 1) for k, v in timings.items()}
     write_report(out, metrics, figs)
     return metrics
+
+
+def _robustness(plan: ExperimentPlan, metrics: dict[str, Any], out: Path) -> dict[str, Path]:
+    """The corruption benchmark's summary into ``metrics["robustness"]`` and its figure
+    (nothing when the experiment has no benchmark result)."""
+    import json
+
+    from models.experiment.figures import plot_robustness
+    from models.experiment.robustness import summarize
+
+    path = robustness_path(plan.work)
+    if not path.is_file():
+        return {}
+    summary = summarize(json.loads(path.read_text()))
+    metrics["robustness"] = summary
+    if not summary.get("models"):
+        return {}
+    return {"robustness": plot_robustness(out / "robustness.png", summary)}
 
 
 def _stage_seconds(plan: ExperimentPlan) -> dict[str, float]:

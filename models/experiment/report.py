@@ -405,6 +405,18 @@ def _table_accuracy(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = N
     if not acc:
         return '<p class="note">No accuracy results.</p>'
     acc_sd: Mapping[str, Mapping[str, Any]] = (sd or {}).get("accuracy") or {}
+    # GrTj's frames from the trial's first frame on (the definition before t = 0 was the
+    # recognised gesture), shown under GrTj
+    all_motion = (metrics.get("grtj_gesture") or {}).get("accuracy_all_motion")
+    if isinstance(all_motion, Mapping) and "GrTj" in acc:
+        merged: dict[str, Mapping[str, Any]] = {}
+        for ds, per in acc.items():
+            merged[ds] = per
+            if ds == "GrTj":
+                merged[GRTJ_ALL_MOTION] = all_motion
+        acc = merged
+        sd_all = ((sd or {}).get("grtj_gesture") or {}).get("accuracy_all_motion") or {}
+        acc_sd = {**acc_sd, GRTJ_ALL_MOTION: sd_all}
     models = _models_in(acc)
     rows = []
     for ds, per in acc.items():
@@ -415,6 +427,29 @@ def _table_accuracy(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = N
         ]
         rows.append((ds, cells, _rank_classes(vals, higher_is_better=True)))
     return _table(["Test set", *models], rows)
+
+
+#: Table I's row of GrTj accuracy on every frame while the arm moves (no t = 0).
+GRTJ_ALL_MOTION = "GrTj, all motion"
+
+
+def _grtj_note(metrics: Mapping[str, Any]) -> str:
+    """What Table I's GrTj row counts: from the recognised gesture when the metrics say so,
+    else (metrics written before that) every frame while the arm moves."""
+    block = metrics.get("grtj_gesture")
+    if not isinstance(block, Mapping):
+        return (
+            "GrTj: frames while the arm moves toward the target, from the trial's first frame "
+            "(metrics written before t = 0 was the recognised gesture)."
+        )
+    rule = block.get("rule") or {}
+    return (
+        "GrTj: frames from the moment the reach-to-grasp gesture is recognised (t = 0: "
+        f"forearm speed ≥ {_fmt(rule.get('speed_m_s'), 2)} m/s held for "
+        f"{_fmt(rule.get('min_duration_s'), 1)} s) while the arm moves toward the target; "
+        f"{GRTJ_ALL_MOTION}: every frame while the arm moves toward the target, from the "
+        "trial's first frame on (the earlier definition)."
+    )
 
 
 def _table_progress(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = None) -> str:
@@ -443,12 +478,18 @@ def _table_progress(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = N
         rows.append((m, cells, [""] * len(bins)))
     frames = block.get("frames") or {}
     rows.append(("frames", [_fmt(frames.get(b), 0) for b in bins], [""] * len(bins)))
+    from_gesture = block.get("frames_from_gesture")
+    if isinstance(from_gesture, Mapping):
+        rows.append(
+            ("frames from t = 0", [_fmt(from_gesture.get(b), 0) for b in bins], [""] * len(bins))
+        )
     return (
         "<h3>GrTj accuracy by reach progress (%)</h3>"
-        "<p class='note'>Table I's GrTj frames grouped by their place in the trial "
-        "(0 = first frame, 1 = last). The first frames of a reach see the table from the "
-        "resting posture, before the view depends on which object is the target: chance "
-        "there is 25 %.</p>" + _table(["Model", *bins], rows)
+        f"<p class='note'>{GRTJ_ALL_MOTION}: the GrTj frames while the arm moves, grouped by "
+        "their place in the trial (0 = first frame, 1 = last); 'frames from t = 0' are "
+        "those Table I's GrTj row counts. The first frames of a reach see the table from "
+        "the resting posture, before the view depends on which object is the target: "
+        "chance there is 25 %.</p>" + _table(["Model", *bins], rows)
     )
 
 
@@ -547,7 +588,51 @@ _FIGURE_CAPTIONS = {
     "fig7": "Fig. 7 — reliability diagrams (top) and confidence histograms (bottom).",
     "fig8": "Fig. 8 — success rate vs mean number of prediction changes (θ swept in steps "
     "of 0.002, grouped into NPC bins of width 0.5).",
+    "robustness": "Corruption benchmark — accuracy, confident-error rate (θ = 0.5) and AUROC "
+    "of p̂ for the errors against severity, evident frames of Clean and UfBg, one line per "
+    "corruption.",
 }
+
+#: The corruption table's columns: (summary key, header).
+_ROBUSTNESS_COLUMNS = (
+    ("accuracy", "acc"),
+    ("ece", "ECE"),
+    ("auroc", "AUROC"),
+    ("confident_error@0.5", "conf. err. θ 0.5"),
+    ("confident_error@0.8", "conf. err. θ 0.8"),
+    ("acting@0.5", "acting θ 0.5"),
+)
+
+
+def _table_robustness(metrics: Mapping[str, Any]) -> str:
+    """The corruption benchmark: per model and corruption, the mean over the test sets and
+    the severities run (``none``: as rendered), and the harsh severities 4–5 beside it."""
+    block: Mapping[str, Any] = metrics.get("robustness") or {}
+    models: Mapping[str, Any] = block.get("models") or {}
+    if not models:
+        return '<p class="note">No corruption benchmark in this run.</p>'
+    sample = block.get("sample") or {}
+    sev = ", ".join(map(str, block.get("severities") or []))
+    frames = "; ".join(
+        f"{html.escape(str(k))}: {v.get('trials')} of {v.get('of_trials')} trials, "
+        f"{v.get('evident_frames')} evident frames"
+        for k, v in sample.items()
+    )
+    out = [
+        f"<p class='note'>Evident frames; mean over the test sets and severities {sev} "
+        f"(harsh: 4–5 where run). Confident errors: wrong with p̂ ≥ θ; acting: right with "
+        f"p̂ ≥ θ (both shares of all frames). Sample — {frames}.</p>"
+    ]
+    header = ["", *(h for _, h in _ROBUSTNESS_COLUMNS), "conf. err. θ 0.5, harsh"]
+    for model, rows in models.items():
+        table_rows = []
+        for name, row in rows.items():
+            cells = [_fmt(row.get(k), 3) for k, _ in _ROBUSTNESS_COLUMNS]
+            harsh = (row.get("harsh") or {}).get("confident_error@0.5")
+            cells.append(_fmt(harsh, 3) if harsh is not None else "—")
+            table_rows.append((f"{model} — {name}", cells, [""] * len(cells)))
+        out.append(_table(header, table_rows))
+    return "".join(out)
 
 
 def _figure_html(name: str, png: bytes) -> str:
@@ -632,8 +717,9 @@ def _tables_i_ii(
 ) -> list[str]:
     return [
         "<h2>Table I — target recognition accuracy (%)</h2>",
-        "<p class='note'>Synthetic sets: evident frames only; GrTj: frames while the arm moves "
-        "toward the target. Highest per row in blue, second in green.</p>",
+        "<p class='note'>Synthetic sets: evident frames only. "
+        + html.escape(_grtj_note(metrics))
+        + " Highest per row in blue, second in green.</p>",
         _table_accuracy(metrics, sd),
         _table_progress(metrics, sd),
         "<h2>Table II — ECE and MCE</h2>",
@@ -663,6 +749,7 @@ def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None 
             + "</ul>"
         )
     out += _tables_i_ii(metrics, None, n_bins)
+    out += ["<h2>Corruption benchmark (Clean, UfBg)</h2>", _table_robustness(metrics)]
     out += ["<h2>The paper's findings</h2>", _table_claims(_single_run_claims(metrics))]
     out += [
         "<h2>Uncertainty by artifact (Noisy set)</h2>",

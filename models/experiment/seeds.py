@@ -6,8 +6,8 @@ merges the per-seed ``metrics`` dicts here:
 
 * :func:`mean_and_sd` averages every number of the table blocks (accuracy, calibration,
   post-hoc calibrators, decision, per-group confidences, per-artifact uncertainties,
-  extra sensing) over the seeds, keeping the tree's shape; the sample standard deviation
-  (ddof = 1) goes into a tree of the same shape.
+  extra sensing, GrTj by progress and on all-motion frames) over the seeds, keeping the
+  tree's shape; the sample standard deviation (ddof = 1) goes into a tree of the same shape.
 * :func:`seed_claims` checks each of the paper's findings on the seed-mean numbers (the
   criteria of :func:`models.experiment.report.check_claims`, unchanged), counts in how many seeds it
   held on its own, and gives the deciding margin (:func:`models.experiment.report.claim_margins`,
@@ -49,6 +49,7 @@ AVERAGED_BLOCKS = (
     "uncertainty_by_artifact",
     "extra_sensing",
     "accuracy_by_progress",
+    "grtj_gesture",
 )
 # Per-bin reliability tables and the full threshold sweeps are per run; not averaged.
 _SKIPPED_KEYS = frozenset({"reliability", "sweep", "binned", "curve", "bins"})

@@ -7,6 +7,7 @@ import pytest
 from models.experiment.evaluation import (
     FrameResults,
     accuracy_mask,
+    all_motion_mask,
     compute_metrics,
     frame_groups,
     make_figures,
@@ -33,6 +34,9 @@ def _labels(
         segment = np.where(step < length // 2, "R", np.where(step < length - 3, "E", "H"))
     else:
         segment = np.where(evident, "E", np.where(step < length // 4, "A", "B"))
+    # at rest for two frames, then moving well above the gesture threshold until the hold:
+    # at 30 fps the gesture is recognised on step 5 (steps 2-5 span 0.1 s)
+    speed = np.where((step >= 2) & (segment != "H"), 0.3, 0.0)
     return {
         "trial": trial,
         "step": step,
@@ -40,6 +44,8 @@ def _labels(
         "evident": evident,
         "segment": segment,
         "distance": np.tile(np.linspace(0.8, 0.1, length), n_trials),
+        "speed": speed,
+        "time": (step / 30.0).astype(np.float32),
     }
 
 
@@ -82,8 +88,12 @@ def _fixture() -> tuple[dict[str, Any], dict[str, Any]]:
 def test_masks_and_groups() -> None:
     _, labels = _fixture()
     assert accuracy_mask("Clean", labels["Clean"]).sum() == 60
-    # GrTj: everything but the 3 halted frames per trial
-    assert accuracy_mask("GrTj", labels["GrTj"]).sum() == 6 * 17
+    # GrTj, all motion: everything but the 3 halted frames per trial; Table I: from the
+    # recognised gesture (step 5) on
+    assert all_motion_mask(labels["GrTj"]).sum() == 6 * 17
+    mask = accuracy_mask("GrTj", labels["GrTj"])
+    assert mask.sum() == 6 * 12
+    assert np.array_equal(mask, all_motion_mask(labels["GrTj"]) & (labels["GrTj"]["step"] >= 5))
     groups = frame_groups(labels)
     assert list(groups) == ["Evident", "Noisy", "UfBg", "UdTg", "Ambiguous"]
     ds, mask = groups["Ambiguous"]
@@ -112,7 +122,9 @@ def test_compute_metrics_blocks() -> None:
     )
     assert len(check_claims(m)) == 4
     prog = m["accuracy_by_progress"]["GrTj"]
-    assert sum(prog["frames"].values()) == accuracy_mask("GrTj", labels["GrTj"]).sum()
+    assert sum(prog["frames"].values()) == all_motion_mask(labels["GrTj"]).sum()
+    assert sum(prog["frames_from_gesture"].values()) == accuracy_mask("GrTj", labels["GrTj"]).sum()
+    assert prog["frames_from_gesture"]["0.0-0.1"] == 0  # steps 0-1, before t = 0
     assert set(prog["accuracy"]) == set(results["GrTj"])
     first = prog["accuracy"]["BMLP"]["0.0-0.1"]
     fr, lab = results["GrTj"]["BMLP"], labels["GrTj"]
@@ -120,8 +132,36 @@ def test_compute_metrics_blocks() -> None:
     for k in np.unique(lab["trial"]):
         idx = np.flatnonzero(lab["trial"] == k)
         early[idx[: int(np.ceil(0.1 * (len(idx) - 1) + 1e-9))]] = True
-    want = np.mean((fr.pred == lab["target"])[early & accuracy_mask("GrTj", lab)])
+    want = np.mean((fr.pred == lab["target"])[early & all_motion_mask(lab)])
     assert first == pytest.approx(want)
+
+
+def test_grtj_table1_frames_start_at_the_recognised_gesture() -> None:
+    results, labels = _fixture()
+    lab = dict(labels["GrTj"])
+    # trial 5 never moves: its gesture is never recognised, it adds no Table I frames
+    lab["speed"] = np.where(lab["trial"] == 5, 0.0, lab["speed"])
+    labels["GrTj"] = lab
+    m = compute_metrics(results, labels, ORIENT)
+    fr = results["GrTj"]["BMLP"]
+    right = fr.pred == lab["target"]
+    table1 = (lab["step"] >= 5) & (lab["segment"] != "H") & (lab["trial"] != 5)
+    motion = lab["segment"] != "H"
+    assert m["accuracy"]["GrTj"]["BMLP"] == pytest.approx(np.mean(right[table1]), rel=1e-12)
+    block = m["grtj_gesture"]
+    assert block["rule"] == {"speed_m_s": 0.02, "min_duration_s": 0.1}
+    assert block["trials"] == 6 and block["trials_recognised"] == 5
+    assert block["onset_s"]["median"] == pytest.approx(5 / 30, rel=1e-6)
+    assert block["frames"] == {"from_gesture": 5 * 12, "all_motion": 6 * 17}
+    assert block["accuracy_all_motion"]["BMLP"] == pytest.approx(np.mean(right[motion]), rel=1e-12)
+    assert set(block["accuracy_all_motion"]) == {"BMLP", "BGRU", "MLP", "GRU"}
+
+
+def test_grtj_needs_the_speed_labels() -> None:
+    results, labels = _fixture()
+    labels["GrTj"] = {k: v for k, v in labels["GrTj"].items() if k != "speed"}
+    with pytest.raises(ValueError, match="speed"):
+        compute_metrics(results, labels, ORIENT)
 
 
 def test_mismatched_lengths_are_rejected() -> None:
@@ -140,7 +180,11 @@ def test_figures_and_report(tmp_path: Path) -> None:
     assert all(p.stat().st_size > 1000 for p in figs.values())
     _, report = write_report(tmp_path, m, figs)
     assert report.read_text().count("data:image/png;base64,") == 6
-    assert "GrTj accuracy by reach progress" in report.read_text()
+    text = report.read_text()
+    assert "GrTj accuracy by reach progress" in text and "frames from t = 0" in text
+    # Table I: GrTj from the recognised gesture, the all-motion row beside it
+    assert '<td class="label">GrTj, all motion</td>' in text
+    assert "forearm speed ≥ 0.02 m/s held for 0.1 s" in text
 
 
 @pytest.mark.slow

@@ -169,3 +169,21 @@ def test_metrics_read_back_from_json_keep_the_table_order(tmp_path: Path) -> Non
     table2 = html_text[html_text.index("Table II") :]
     cols = [table2.index(f"<th>{ds}</th>") for ds in ("Clean", "Noisy", "UfBg", "GrTj", "InSf")]
     assert cols == sorted(cols)
+
+
+def test_table_one_shows_grtj_from_the_gesture_and_the_all_motion_row_under_it() -> None:
+    m = _passing_metrics()
+    m["accuracy"]["GrTj"] = {"BMLP": 0.70, "BGRU": 0.69}
+    m["accuracy"]["InSf"] = {"BMLP": 0.60, "BGRU": 0.61}
+    old = render_html(m)  # metrics written before t = 0 was the recognised gesture
+    assert "GrTj, all motion" not in old and "first frame (metrics written before t = 0" in old
+    m["grtj_gesture"] = {
+        "rule": {"speed_m_s": 0.02, "min_duration_s": 0.1},
+        "accuracy_all_motion": {"BMLP": 0.6234, "BGRU": 0.6111},
+    }
+    text = render_html(m)
+    assert "forearm speed ≥ 0.02 m/s held for 0.1 s" in text
+    table1 = text[text.index("Table I") : text.index("Table II")]
+    rows = [table1.index(f'<td class="label">{r}</td>') for r in ("GrTj", "GrTj, all motion")]
+    assert rows[0] < rows[1] < table1.index('<td class="label">InSf</td>')
+    assert "62.34" in table1 and "61.11" in table1

@@ -73,3 +73,22 @@ def test_bad_seed_lists(text: str) -> None:
 
 def test_seed_list() -> None:
     assert parse_seeds("0, 1,2") == [0, 1, 2]
+
+
+def test_grtj_all_motion_accuracy_is_averaged_and_shown_with_its_sd(tmp_path) -> None:
+    runs = []
+    for acc in (0.60, 0.64):
+        m = _seed(0.0)
+        m["accuracy"]["GrTj"] = {"BMLP": acc + 0.05}
+        m["grtj_gesture"] = {
+            "rule": {"speed_m_s": 0.02, "min_duration_s": 0.1},
+            "accuracy_all_motion": {"BMLP": acc},
+        }
+        runs.append(m)
+    mean, sd = mean_and_sd(runs)
+    assert sd["grtj_gesture"]["accuracy_all_motion"]["BMLP"] == pytest.approx(0.0283, rel=1e-2)
+    assert mean["grtj_gesture"]["accuracy_all_motion"]["BMLP"] == pytest.approx(0.62)
+    assert mean["grtj_gesture"]["rule"] == {"speed_m_s": 0.02, "min_duration_s": 0.1}
+    summarize_seeds(tmp_path, dict(enumerate(runs)))
+    html = (tmp_path / "report.html").read_text()
+    assert "62.00 ± 2.83" in html and "GrTj, all motion" in html

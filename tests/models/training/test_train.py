@@ -166,11 +166,17 @@ def test_cli_train_calibrate_predict(tmp_path, monkeypatch, capsys) -> None:
     assert row["accuracy"] > 0.5  # well above chance (1/3) on the clusters it was trained on
     assert 0 <= row["ece"] <= row["mce"] <= 1
     assert "accuracy_by_progress" not in row  # only human-like (GrTj) splits have it
-    monkeypatch.setattr(mcli, "_table1_mask", lambda data, split, ev: np.arange(90) % 10 != 9)
+    # 9 trials of 10 frames: the arm halts on the last frame, the gesture is recognised on
+    # the third
+    step = np.arange(90) % 10
+    monkeypatch.setattr(
+        mcli, "_grtj_masks", lambda data, split: (step != 9, (step >= 2) & (step != 9))
+    )
     capsys.readouterr()
     assert main(["evaluate", "--run", str(run), "--data", str(data), "--splits", "grtj_clean"]) == 0
     text = capsys.readouterr().out
-    assert "acc(T.I) by trial progress" in text and "0.9-1.0" not in text
+    assert "all motion by trial progress" in text and "0.9-1.0" not in text
+    assert "on 63 frames; all motion (from the first frame)" in text and "on 81 frames" in text
     assert (
         main(
             ["evaluate", "--run", str(run), "--data", str(data), "--splits", "grtj_clean", "--json"]
@@ -179,9 +185,15 @@ def test_cli_train_calibrate_predict(tmp_path, monkeypatch, capsys) -> None:
     )
     (row,) = json.loads(capsys.readouterr().out)["splits"]
     prog = row["accuracy_by_progress"]
-    # 9 trials of 10 frames, the last frame of each left out: one frame per bin per trial
+    # the last frame of each trial left out: one frame per bin per trial
     assert list(prog) == [f"{k / 10:.1f}-{(k + 1) / 10:.1f}" for k in range(9)]
     assert all(v["frames"] == 9 for v in prog.values())
+    assert [v["frames_from_gesture"] for v in prog.values()] == [0, 0] + [9] * 7
+    assert row["frames_table1"] == 63 and row["frames_all_motion"] == 81
+    assert row["gesture_rule"] == {"speed_m_s": 0.02, "min_duration_s": 0.1}
+    # all motion = the frames from t = 0 and the 18 before it, weighted by their counts
+    right_from_t0 = row["accuracy_table1"] * 63
+    assert 0 <= row["accuracy_all_motion"] * 81 - right_from_t0 <= 18 + 1e-9
     img = tmp_path / "view.png"
     Image.fromarray(np.full((32, 32, 3), 128, np.uint8)).save(img)
     capsys.readouterr()
