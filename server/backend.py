@@ -26,6 +26,15 @@ from server.wire.protocol import (
 
 log = logging.getLogger(__name__)
 
+#: The refusal of a control message during an emergency stop (every backend says it).
+ESTOP_REFUSAL = "emergency stop is on: re-arm before moving the arm"
+
+
+def refused_during_estop(msg: AnyControl) -> bool:
+    """Key presses and demo reaches wait for the re-arm; key releases, heartbeats,
+    release_all, stop_run and the emergency stop and re-arm themselves go through."""
+    return msg.type in ("keydown", "select_target", "scripted_run")
+
 
 class ConsoleBackend(Protocol):
     """What the routes need from the running console."""

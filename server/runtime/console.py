@@ -20,7 +20,7 @@ from typing import Any
 from core.errors import UserError
 from hardware.base import Camera, ServoBus
 from models.inference.estimate import Recognizer
-from server.backend import Listeners, hello_message
+from server.backend import ESTOP_REFUSAL, Listeners, hello_message, refused_during_estop
 from server.control.director import ReachArm, ReachDirector, TrajectoryFactory, human_reach
 from server.control.loop import ControlLoop, Tick
 from server.control.rates import LoopRates, RateLimits
@@ -258,8 +258,8 @@ class Console(Listeners):
         when the message arrived (monotonic clock), if earlier than now."""
         err: str | None = None
         self.notify_control(msg, source)
-        if isinstance(msg, KeyDown) and self._estop:
-            err = "emergency stop is on: re-arm before moving the arm"
+        if self._estop and refused_during_estop(msg):
+            err = ESTOP_REFUSAL
         elif isinstance(msg, KeyDown | KeyUp):
             self.loop.submit(
                 InputEvent(kind=msg.type, key=msg.key, t=self._clock(), source=source or ""),
@@ -277,8 +277,6 @@ class Console(Listeners):
             if self._estop and self.director is not None:
                 self.director.request(StopRun(type="stop_run"))
             log.warning("emergency stop %s", "ON" if self._estop else "released (re-armed)")
-        elif self._estop and msg.type != "stop_run":
-            err = "emergency stop is on: re-arm before moving the arm"
         elif isinstance(msg, SelectTarget | ScriptedRun | StopRun):
             if self.director is None:
                 err = "reaches are simulated; start the console with --devices sim"

@@ -49,7 +49,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any
 
 from core.errors import UserError
-from server.backend import Listeners, hello_message
+from server.backend import ESTOP_REFUSAL, Listeners, hello_message, refused_during_estop
 from server.runtime.telemetry import Snapshot, TelemetryHub, snapshot_hub
 from server.settings import ConsoleConfig
 from server.wire.protocol import (
@@ -323,6 +323,8 @@ class LoopProcess(Listeners):
         self.class_names: tuple[str, ...] = ()
         self.targets: list[TargetInfo] = []
         self._demo = False
+        #: the emergency stop as this side last sent it (the child's console mirrors it)
+        self._estop = False
         self.model: str | None = None
         self._health: Health | None = None
         self._pose: Any = None
@@ -529,7 +531,12 @@ class LoopProcess(Listeners):
     def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
         self.notify_control(msg, source)
         err: str | None = None
-        if isinstance(msg, SelectTarget | ScriptedRun | StopRun):
+        if msg.type in ("estop", "rearm"):
+            self._estop = msg.type == "estop"
+        if self._estop and refused_during_estop(msg):
+            # the child drops these too; refusing here says so to the operator
+            err = ESTOP_REFUSAL
+        elif isinstance(msg, SelectTarget | ScriptedRun | StopRun):
             from server.control.director import demo_request_error
 
             if not self._demo:

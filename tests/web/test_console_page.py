@@ -516,3 +516,7 @@ def _check_release_and_reassert(page: Any, base_url: str) -> None:
     )
     page.keyboard.up("ArrowRight")
     expect(held).to_have_attribute("data-held", "")
+    # The message was about that moment: an emergency stop (a new state) clears it.
+    page.keyboard.press("Escape")
+    expect(tid(page, "estop-banner")).to_be_visible(timeout=TIMEOUT_MS)
+    expect(tid(page, "settings-status")).to_have_text("", timeout=TIMEOUT_MS)

@@ -226,19 +226,30 @@ def test_emergency_stop_holds_everything_until_rearmed(
     expect(page.locator("body")).to_have_class("estopped")
     assert served.console.unit.estopped
     frozen = deg(page, "wrist-commanded")
-    # Keys do nothing and the page says why.
+    # Keys do nothing and the page says why, each time.
+    status = tid(page, "settings-status")
     page.keyboard.down("ArrowRight")
-    expect(tid(page, "settings-status")).to_contain_text("emergency stop is on", timeout=TIMEOUT_MS)
+    expect(status).to_contain_text("emergency stop is on", timeout=TIMEOUT_MS)
+    expect(status).to_contain_text("press Re-arm")
+    expect(status).to_have_attribute("data-count", "1")
     wait_samples(page, 10)
     page.keyboard.up("ArrowRight")
     assert deg(page, "wrist-commanded") == pytest.approx(frozen, abs=1e-6)
+    page.keyboard.press("2")  # a number key: refused, and counted as refused again
+    expect(status).to_have_attribute("data-count", "2", timeout=TIMEOUT_MS)
     tid(page, "target-btn-0").click()  # no simulated reach either
+    expect(status).to_have_attribute("data-count", "3", timeout=TIMEOUT_MS)
+    tid(page, "scripted-run").click()
+    expect(status).to_have_attribute("data-count", "4", timeout=TIMEOUT_MS)
+    expect(status).to_contain_text("emergency stop is on")
     wait_samples(page, 5)
     expect(tid(page, "activity")).to_have_text("")
     expect(tid(page, "action-log").locator("li[data-kind=estop]")).to_have_count(1)
 
     tid(page, "rearm").click()
     expect(tid(page, "estop-banner")).to_be_hidden(timeout=TIMEOUT_MS)
+    # The refusal described the emergency stop: it goes with it.
+    expect(status).to_have_text("", timeout=TIMEOUT_MS)
     expect(state).to_have_attribute("data-state", "active", timeout=TIMEOUT_MS)
     expect(tid(page, "action-log").locator("li[data-kind=rearm]")).to_have_count(1)
     # Esc is the keyboard's emergency stop.
@@ -288,6 +299,27 @@ def test_shortcut_overlay_opens_with_question_mark(
     expect(help_).to_be_visible()
     tid(page, "help-close").click()
     expect(help_).to_be_hidden()
+
+
+def test_the_help_names_the_targets_there_are_and_other_keys_say_so(
+    page: Any, base_url: str, served: Served
+) -> None:
+    """Four targets: the help says 1–4, key 7 says it does nothing and why, and that
+    message (like every status message) expires instead of staying up."""
+    from playwright.sync_api import expect
+
+    page.clock.install()  # time runs; the test may jump it ahead
+    open_console(page, base_url)
+    page.keyboard.press("?")
+    expect(tid(page, "help-targets-keys")).to_have_text("1–4", timeout=TIMEOUT_MS)
+    expect(tid(page, "help-targets")).to_contain_text("1 mug, 2 bottle, 3 box, 4 ball")
+    page.keyboard.press("?")
+    expect(tid(page, "help")).to_be_hidden()
+    status = tid(page, "settings-status")
+    page.keyboard.press("7")
+    expect(status).to_have_text("key 7 does nothing: there are 4 targets (keys 1–4)")
+    page.clock.fast_forward(11_000)  # past the 10 s an error message stays up
+    expect(status).to_have_text("", timeout=TIMEOUT_MS)
 
 
 def test_autonomy_log_and_plain_words(page: Any, base_url: str, served: Served) -> None:

@@ -97,7 +97,8 @@ function isEditable(el: EventTarget | null): boolean {
 }
 
 export interface KeyboardHooks {
-  /** Number keys 1–9: pick that demo target (1-based index passed as 0-based). */
+  /** Number keys 1–9: pick that demo target (1-based index passed as 0-based); a key
+   *  without a target is the hook's to refuse. */
   onDigit?: (index: number) => void;
 }
 

@@ -11,6 +11,7 @@ import { ControlChannel } from "./control_channel";
 import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
 import { RecordToggle } from "./recording";
 import { SettingsPanel } from "./settings";
+import { StatusLine } from "./status";
 import { Traces } from "./traces";
 import { ActionLog, ReleaseWatch } from "./actionlog";
 import { attachShortcuts } from "./help";
@@ -33,6 +34,12 @@ import type { ConnState } from "./ws";
 import { canControl, getMe, renderNav } from "./common/auth";
 import { HttpError } from "./common/http";
 import { LeaseWidget } from "./common/lease";
+
+function kbd(text: string): HTMLElement {
+  const k = document.createElement("kbd");
+  k.textContent = text;
+  return k;
+}
 
 function showConn(id: string): (s: ConnState) => void {
   const el = byTestId(id);
@@ -106,6 +113,9 @@ function controlError(error: string): string {
     const who = lease[1] === "nobody" ? "Nobody" : lease[1];
     return `${who} has control of the arm: use "Request control" (top bar) to ask for it`;
   }
+  if (error.startsWith("emergency stop is on")) {
+    return "emergency stop is on: nothing moves until you press Re-arm (red banner under the top bar)";
+  }
   return error;
 }
 
@@ -113,13 +123,27 @@ class TargetPicker {
   private readonly el = byTestId("target-picker");
   private targets: TargetInfo[] = [];
 
-  constructor(private readonly send: (i: number) => void) {}
+  constructor(
+    private readonly send: (i: number) => void,
+    private readonly refuse: (why: string) => void,
+  ) {}
 
   show(targets: TargetInfo[]): void {
     const same =
       targets.length === this.targets.length && targets.every((t, i) => t.name === this.targets[i]?.name);
     if (same) return;
     this.targets = targets;
+    // The help overlay names the keys there are, not 1–9.
+    const n = targets.length;
+    byTestId("help-targets-keys").replaceChildren(
+      ...(n > 1 ? [kbd("1"), "–", kbd(String(n))] : n === 1 ? [kbd("1")] : []),
+    );
+    setText(
+      byTestId("help-targets"),
+      n === 0
+        ? "no simulated user on this server (reaches need --devices sim)"
+        : `demo: the simulated user reaches for that target (${targets.map((t) => `${t.index + 1} ${t.name}`).join(", ")})`,
+    );
     this.el.replaceChildren(
       ...targets.map((t) => {
         const b = document.createElement("button");
@@ -139,9 +163,17 @@ class TargetPicker {
     );
   }
 
-  /** Number key or click: 0-based index; ignored when there is no such target. */
+  /** Number key or click: 0-based index; a key without a target says which keys work. */
   pick(index: number): void {
-    if (!this.targets.some((t) => t.index === index)) return;
+    if (!this.targets.some((t) => t.index === index)) {
+      const n = this.targets.length;
+      this.refuse(
+        n === 0
+          ? `key ${index + 1}: this server has no simulated user to reach for targets`
+          : `key ${index + 1} does nothing: there ${n === 1 ? "is 1 target (key 1)" : `are ${n} targets (keys 1–${n})`}`,
+      );
+      return;
+    }
     this.send(index);
   }
 
@@ -171,12 +203,12 @@ function main(me: Me | null): void {
   const mayControl = canControl(me);
   const traces = new Traces(byTestId("trace-uncertainty"), byTestId("trace-probability"));
   const view = new ConsoleView(new WristGauge(byTestId("wrist-gauge")));
-  const settings = new SettingsPanel();
+  const status = new StatusLine(byTestId("settings-status"));
+  const settings = new SettingsPanel(status);
   const record = new RecordToggle(mayControl);
   void record.refresh();
   window.setInterval(() => void record.refresh(), 5000); // sessions start and stop it too
   const rate = new RateMeter();
-  const status = byTestId("settings-status");
   const banner = new StudyBanner((s) =>
     settings.lock(
       s === null
@@ -198,8 +230,15 @@ function main(me: Me | null): void {
           manual.serverReleased(reply.released);
         }
         if ((reply.type === "ack" && !reply.ok) || reply.type === "error") {
-          setText(status, controlError(reply.error ?? "rejected"));
-          status.classList.add("error");
+          const error = reply.error ?? "rejected";
+          // a refusal because of the emergency stop clears at re-arm
+          let seenStop = false;
+          const reArmed = (): boolean => {
+            if (latest?.estop === true) seenStop = true;
+            return seenStop && latest?.estop === false;
+          };
+          const estopRefusal = error.startsWith("emergency stop is on");
+          status.show(controlError(error), { error: true, ...(estopRefusal ? { until: reArmed } : {}) });
         }
       } catch {
         // not JSON: nothing to show
@@ -225,12 +264,11 @@ function main(me: Me | null): void {
     setData(heldEl, "serverReleased", keys);
     const n = Number(heldEl.dataset["reasserted"] ?? "0") + again.length;
     setData(heldEl, "reasserted", String(n));
-    setText(
-      status,
+    status.show(
       `the arm stopped ${keys}: no heartbeat reached it in time` +
         (again.length > 0 ? ` — still held, pressed again` : ` — released`),
+      { error: true },
     );
-    status.classList.add("error");
   });
   attachHoldButton(byTestId("btn-left"), manual, "left");
   attachHoldButton(byTestId("btn-right"), manual, "right");
@@ -240,7 +278,10 @@ function main(me: Me | null): void {
     grip.blur();
   });
 
-  const picker = new TargetPicker((i) => control.send(selectTarget(i)));
+  const picker = new TargetPicker(
+    (i) => control.send(selectTarget(i)),
+    (why) => status.show(why, { error: true }),
+  );
   const run = byTestId<HTMLButtonElement>("scripted-run");
   run.addEventListener("click", () => {
     control.send(scriptedRun());
@@ -279,6 +320,7 @@ function main(me: Me | null): void {
   const viser = new ViserFrame();
 
   let latest: TelemetryView | null = null;
+  let shownEstop: boolean | null = null;
   let latestAt = 0;
   let scheduled = false;
   const paint = (): void => {
@@ -287,14 +329,20 @@ function main(me: Me | null): void {
     const now = performance.now();
     view.render(latest, rate.hz(now), now - latestAt, loopHz);
     settings.reflect(latest.theta, latest.mode);
+    // A message about the moment before an emergency stop or a re-arm is over.
+    if (shownEstop !== null && shownEstop !== latest.estop) status.clear();
+    shownEstop = latest.estop;
+    status.check();
     document.body.classList.toggle("estopped", latest.estop);
     byTestId("estop-banner").hidden = !latest.estop;
     banner.mode(latest.mode);
   };
   const onHello = (h: HelloMessage): void => {
     if (h.protocol_version !== PROTOCOL_VERSION) {
-      setText(status, `server speaks protocol ${h.protocol_version}, this page ${PROTOCOL_VERSION}: rebuild the web client`);
-      status.classList.add("error");
+      status.show(`server speaks protocol ${h.protocol_version}, this page ${PROTOCOL_VERSION}: rebuild the web client`, {
+        error: true,
+        ttlMs: 0,
+      });
     }
     loopHz = loopHz ?? h.rate_hz;
     // A recording played back (grasp replay --serve): say so, nothing to control.
@@ -337,7 +385,7 @@ function main(me: Me | null): void {
         return;
       }
       if (msg.type === "error") {
-        setText(status, `telemetry: ${msg.error}`);
+        status.show(`telemetry: ${msg.error}`, { error: true });
         return;
       }
       const m = telemetryView(msg);
@@ -358,10 +406,7 @@ function main(me: Me | null): void {
   telemetry.start();
   if (mayControl) control.start();
   else readOnly();
-  const lease = me === null ? null : new LeaseWidget(me, (msg) => {
-    setText(status, msg);
-    status.classList.add("error");
-  });
+  const lease = me === null ? null : new LeaseWidget(me, (msg) => status.show(msg, { error: true }));
 
   const camera = new CameraView(byTestId<HTMLCanvasElement>("camera-view"), (n) =>
     setText(byTestId("camera-frame-count"), `${n} frames`),

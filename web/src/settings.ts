@@ -5,6 +5,7 @@
 
 import { getSettings, putSettings } from "./api";
 import { byTestId, setText } from "./dom";
+import type { StatusLine } from "./status";
 import { LIMITS, MODEL_NAMES } from "./wire";
 import type { Mode, ModelName, Settings, SettingsUpdate } from "./wire";
 
@@ -23,7 +24,6 @@ export class SettingsPanel {
   private readonly number = byTestId<HTMLInputElement>("theta-input");
   private readonly suspend = byTestId<HTMLInputElement>("suspend-input");
   private readonly model = byTestId<HTMLSelectElement>("model-select");
-  private readonly status = byTestId("settings-status");
   private readonly modeButtons = [byTestId("mode-shared"), byTestId("mode-manual")];
   private readonly effective = byTestId("effective-theta");
   private readonly lockNote = byTestId("settings-lock");
@@ -32,7 +32,7 @@ export class SettingsPanel {
   private inFlight = 0;
   private mode: Mode = "shared";
 
-  constructor() {
+  constructor(private readonly status: StatusLine) {
     for (const input of [this.slider, this.number]) {
       input.min = String(THETA.min);
       input.max = String(THETA.max);
@@ -197,7 +197,7 @@ export class SettingsPanel {
   }
 
   private setStatus(text: string, error: boolean): void {
-    setText(this.status, text);
-    this.status.classList.toggle("error", error);
+    // "saving…" stays until the answer replaces it; the answer expires
+    this.status.show(text, text === "saving…" ? { ttlMs: 0 } : { error });
   }
 }

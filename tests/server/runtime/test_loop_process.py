@@ -296,3 +296,41 @@ def test_a_loop_process_reaped_elsewhere_counts_as_stopped(
     assert "collected elsewhere" in caplog.text and "SIGTERM" not in caplog.text
     reaped_elsewhere.clear()
     real_waitpid(proc.pid, 0)  # no zombie left behind
+
+
+def test_an_emergency_stop_refuses_keys_and_reaches_with_a_reason(tmp_path: Any) -> None:
+    """With the loop in its own process (``grasp serve``, ``grasp demo``) as in this one:
+    during an emergency stop a key press, a target and a scripted run are refused, so
+    the page can say why nothing moves; releases, stop_run and re-arm go through."""
+    from server.backend import ESTOP_REFUSAL
+    from server.wire.protocol import (
+        EmergencyStop,
+        KeyDown,
+        KeyUp,
+        Rearm,
+        ScriptedRun,
+        SelectTarget,
+        StopRun,
+    )
+
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = LoopProcess(config, require_model=False)
+    lp.start()
+    try:
+        assert lp.control(EmergencyStop(type="estop"), source="x/1").ok
+        for msg in (
+            KeyDown(type="keydown", key="right"),
+            KeyDown(type="keydown", key="space"),
+            SelectTarget(type="select_target", target=0),
+            ScriptedRun(type="scripted_run"),
+        ):
+            ack = lp.control(msg, source="x/1")
+            assert not ack.ok and ack.error == ESTOP_REFUSAL, msg
+        assert lp.control(KeyUp(type="keyup", key="right"), source="x/1").ok
+        assert lp.control(StopRun(type="stop_run"), source="x/1").ok
+        assert lp.control(Rearm(type="rearm"), source="x/1").ok
+        assert lp.control(KeyDown(type="keydown", key="right"), source="x/1").ok
+    finally:
+        lp.stop()
