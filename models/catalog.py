@@ -31,6 +31,9 @@ def display_name(kind: str) -> str:
 #: Inputs a head can take next to the backbone features.
 EXTRA_INPUTS: tuple[str, ...] = ("velocity",)
 
+#: How a backbone can run (``models.backbone.extractor`` describes each).
+BACKBONE_RUNTIMES: tuple[str, ...] = ("auto", "onnx", "onnx-int8", "torch")
+
 ARCH = "mobilenet_v2"  # the architecture of version-1 files and of plain imports
 LITE0 = "efficientnet_lite0"
 #: Backbone architectures (``models.backbone.weights.ARCHS`` says how to build each).

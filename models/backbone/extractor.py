@@ -20,6 +20,12 @@ EfficientNet-Lite0, see ``models.backbone.weights.ARCHS``).
    - ``"torch"``: PyTorch with batch norms folded into the convolutions, channels-last
      memory format and ``torch.inference_mode``.
 
+   - ``"onnx-int8"``: the same graph quantized to int8 (:mod:`models.backbone.quantize`,
+     cached like the fp32 graph). Its features approximate the fp32 ones (they are not
+     within the tolerance below), so it has its own :attr:`Backbone.id` and feature cache;
+     a head trained on the fp32 features of the same network still loads on it
+     (:attr:`Backbone.network_id`), and docs/backbone.md measures what that costs.
+
    ``"auto"`` picks ``"onnx"`` when onnxruntime imports, else ``"torch"``. Both give the
    features of the plain PyTorch module within ``FEATURE_ATOL`` + ``FEATURE_RTOL``·|x|.
 
@@ -49,15 +55,15 @@ from torch import nn
 
 from core.atomic import write_bytes_atomic
 from core.errors import UserError
-from models.backbone import onnx_export
+from models.backbone import onnx_export, quantize
 from models.backbone.efficientnet_lite import EfficientNetLite0
 from models.backbone.mobilenetv2 import FEATURE_DIM, PooledFeatures
 from models.backbone.weights import BackboneCheckpoint, BackboneNet, load_checkpoint
-from models.catalog import DEFAULT_CHECKPOINT
+from models.catalog import BACKBONE_RUNTIMES, DEFAULT_CHECKPOINT
 
 log = logging.getLogger(__name__)
 
-RUNTIMES = ("auto", "onnx", "torch")
+RUNTIMES = BACKBONE_RUNTIMES
 # The fast paths agree with the float32 PyTorch module to within this (tested).
 FEATURE_ATOL = 1e-4
 FEATURE_RTOL = 1e-3
@@ -160,6 +166,16 @@ class _OnnxRunner:
         return out
 
 
+def _cache(path: Path, data: bytes) -> Path | bytes:
+    """Write ``data`` to the cache file ``path``; the bytes themselves where that fails."""
+    try:
+        write_bytes_atomic(path, data)
+    except OSError as e:
+        log.warning("cannot cache the ONNX graph at %s (%s); keeping it in memory", path, e)
+        return data
+    return path
+
+
 def export_onnx(net: BackboneNet, input_size: int) -> bytes:
     """The pooled-feature network as an ONNX graph (dynamic batch, fixed H = W)."""
     return onnx_export.export_onnx(PooledFeatures(net), input_size)
@@ -195,7 +211,13 @@ class Backbone:
         self.source = source
         self._input_size = size
         self.threads = threads if threads is not None else default_threads()
-        self.id = hashlib.sha256(f"{checkpoint.digest}:{size}".encode()).hexdigest()[:12]
+        #: The network: weights and input size (what a trained head depends on).
+        self.network_id = hashlib.sha256(f"{checkpoint.digest}:{size}".encode()).hexdigest()[:12]
+        #: The features: the network, and for int8 the quantization recipe (feature caches).
+        self.id = self.network_id
+        if runtime == "onnx-int8":
+            recipe = f"{checkpoint.digest}:{size}:int8-c{quantize.CALIBRATION_VERSION}"
+            self.id = hashlib.sha256(recipe.encode()).hexdigest()[:12]
         norm = checkpoint.normalize
         mean = np.asarray(norm["mean"] if norm else [0.0, 0.0, 0.0], dtype=np.float32)
         std = np.asarray(norm["std"] if norm else [1.0, 1.0, 1.0], dtype=np.float32)
@@ -207,8 +229,8 @@ class Backbone:
         if runtime == "auto":
             chosen = "onnx" if _onnx_available() else "torch"
         self._runner: _TorchRunner | _OnnxRunner
-        if chosen == "onnx":
-            graph = self._onnx_graph()
+        if chosen in ("onnx", "onnx-int8"):
+            graph = self._onnx_graph() if chosen == "onnx" else self._int8_graph()
             try:
                 self._runner = _OnnxRunner(graph, self.threads, spin)
             except Exception as e:  # a damaged cache file: export again, keep it in memory
@@ -216,7 +238,8 @@ class Backbone:
                     raise
                 log.warning("cached ONNX graph %s is unusable (%s); re-exporting", graph, e)
                 graph.unlink(missing_ok=True)
-                self._runner = _OnnxRunner(self._onnx_graph(), self.threads, spin)
+                again = self._onnx_graph() if chosen == "onnx" else self._int8_graph()
+                self._runner = _OnnxRunner(again, self.threads, spin)
         else:
             self._runner = _TorchRunner(checkpoint.model(), self.threads)
         self.runtime = chosen
@@ -252,23 +275,28 @@ class Backbone:
             source=path,
         )
 
+    def _graph_path(self, suffix: str = "") -> Path:
+        name = f"backbone-{self.network_id}-op{onnx_export.ONNX_OPSET}-g{onnx_export.GRAPH_VERSION}"
+        return cache_dir() / "onnx" / f"{name}{suffix}.onnx"
+
     def _onnx_graph(self) -> Path | bytes:
-        cached = (
-            cache_dir()
-            / "onnx"
-            / (f"backbone-{self.id}-op{onnx_export.ONNX_OPSET}-g{onnx_export.GRAPH_VERSION}.onnx")
-        )
+        cached = self._graph_path()
         if cached.is_file():
             return cached
         t0 = time.perf_counter()
         data = export_onnx(self.checkpoint.model(), self._input_size)
         log.info("exported backbone %s to ONNX in %.1f s", self.id, time.perf_counter() - t0)
-        try:
-            write_bytes_atomic(cached, data)
-        except OSError as e:
-            log.warning("cannot cache the ONNX graph at %s (%s); keeping it in memory", cached, e)
-            return data
-        return cached
+        return _cache(cached, data)
+
+    def _int8_graph(self) -> Path | bytes:
+        cached = self._graph_path(f"-int8c{quantize.CALIBRATION_VERSION}")
+        if cached.is_file():
+            return cached
+        fp32 = self._onnx_graph()
+        data = quantize.build_int8_graph(
+            fp32.read_bytes() if isinstance(fp32, Path) else fp32, self.preprocess, self.input_size
+        )
+        return _cache(cached, data)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -293,6 +321,7 @@ class Backbone:
     def describe(self) -> dict[str, Any]:
         return {
             "id": self.id,
+            "network_id": self.network_id,
             "arch": self.checkpoint.arch,
             "runtime": self.runtime,
             "input_size": self.input_size,

@@ -53,6 +53,22 @@ def _cpu_name() -> str:
     return platform.processor() or platform.machine()
 
 
+#: The CPU features that decide which fp32 and int8 kernels ONNX Runtime and PyTorch run.
+SIMD_FLAGS = ("avx2", "fma", "avx512f", "avx512bw", "avx512_vnni", "avx_vnni", "amx_int8")
+
+
+def _cpu_flags() -> list[str]:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    have = set(line.split(":", 1)[1].split())
+                    return [f for f in SIMD_FLAGS if f in have]
+    except OSError:
+        pass
+    return []
+
+
 def machine_info(threads: int) -> dict[str, Any]:
     try:
         load = [round(x, 2) for x in os.getloadavg()]
@@ -60,6 +76,7 @@ def machine_info(threads: int) -> dict[str, Any]:
         load = []
     return {
         "cpu": _cpu_name(),
+        "cpu_flags": _cpu_flags(),
         "cpus": os.cpu_count(),
         "threads": threads,
         "loadavg": load,
@@ -262,25 +279,50 @@ def bench_backbone(
     threads: int | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Backbone-only p50/p95 (ms) per input size and runtime, one frame at a time."""
+    """Backbone-only p50/p95 (ms) per input size and runtime, one frame at a time.
+
+    At each size the runtimes take turns frame by frame, so that a change of load on the
+    machine falls on all of them alike; each row's ``ratio`` is its p50 over the first
+    runtime's p50 at that size, from the same minutes.
+    """
     th = threads or default_threads()
     rows: list[dict[str, Any]] = []
-    combos = [(s, r) for s in sizes for r in runtimes]
-    for size, rt in tqdm(combos, desc="bench backbone", disable=not progress):
-        if rt == "torch-plain":
-            rows.append(
-                {"size": size, "runtime": rt, "backbone": stats(_plain_torch_ms(size, frames, th))}
-            )
-            continue
-        bb, _ = _backbone(backbone_path, size, rt, th)
+    bar = tqdm(total=len(sizes) * len(runtimes), desc="bench backbone", disable=not progress)
+    for size in sizes:
+        timed = [rt for rt in runtimes if rt != "torch-plain"]
+        nets = {rt: _backbone(backbone_path, size, rt, th)[0] for rt in timed}
         imgs = _frames(8, size, size, seed=2)
-        pre, net = [], []
+        pre: dict[str, list[float]] = {rt: [] for rt in timed}
+        net: dict[str, list[float]] = {rt: [] for rt in timed}
         for i in range(frames + warmup):
-            _, lat = bb.timed_features(imgs[i % len(imgs)])
-            if i >= warmup:
-                pre.append(lat["preprocess"])
-                net.append(lat["backbone"])
-        rows.append({"size": size, "runtime": rt, "preprocess": stats(pre), "backbone": stats(net)})
+            for rt in timed:
+                _, lat = nets[rt].timed_features(imgs[i % len(imgs)])
+                if i >= warmup:
+                    pre[rt].append(lat["preprocess"])
+                    net[rt].append(lat["backbone"])
+        at_size: list[dict[str, Any]] = []
+        for rt in runtimes:
+            row: dict[str, Any]
+            if rt == "torch-plain":
+                row = {
+                    "size": size,
+                    "runtime": rt,
+                    "backbone": stats(_plain_torch_ms(size, frames, th)),
+                }
+            else:
+                row = {
+                    "size": size,
+                    "runtime": rt,
+                    "preprocess": stats(pre[rt]),
+                    "backbone": stats(net[rt]),
+                }
+            at_size.append(row)
+            bar.update(1)
+        first = at_size[0]["backbone"]["p50"]
+        for row in at_size:
+            row["ratio"] = row["backbone"]["p50"] / first
+        rows += at_size
+    bar.close()
     return {"benchmark": "backbone", "rows": rows, "machine": machine_info(th)}
 
 
@@ -314,14 +356,20 @@ def format_recognizer(result: dict[str, Any]) -> str:
 
 
 def format_backbone(result: dict[str, Any]) -> str:
-    lines = [f"{'size':>5} {'runtime':<12} {'pre p50':>8} {'net p50':>8} {'net p95':>8}"]
+    lines = [
+        f"{'size':>5} {'runtime':<12} {'pre p50':>8} {'net p50':>8} {'net p95':>8} {'ratio':>6}"
+    ]
     for r in result["rows"]:
         pre = r.get("preprocess", {}).get("p50")
         pre_s = f"{pre:8.2f}" if pre is not None else f"{'-':>8}"
         lines.append(
             f"{r['size']:>5} {r['runtime']:<12} {pre_s} {r['backbone']['p50']:8.2f} "
-            f"{r['backbone']['p95']:8.2f}"
+            f"{r['backbone']['p95']:8.2f} {r['ratio']:6.2f}"
         )
     m = result["machine"]
-    lines.append(f"machine: {m['cpu']}, {m['threads']} threads, load average {m['loadavg']}")
+    lines.append(
+        f"machine: {m['cpu']} ({' '.join(m.get('cpu_flags', [])) or 'no AVX2'}), "
+        f"{m['threads']} threads, load average {m['loadavg']}"
+    )
+    lines.append("ratio: net p50 over the first runtime's at the same size, frames interleaved")
     return "\n".join(lines)

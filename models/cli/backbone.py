@@ -13,6 +13,7 @@ from core.errors import UserError
 from models.catalog import (
     ARCH,
     BACKBONE_ARCHS,
+    BACKBONE_RUNTIMES,
     BAYESIAN_KINDS,
     DEFAULT_CHECKPOINT,
     SIM_PRETRAINED_CHECKPOINT,
@@ -282,7 +283,7 @@ def _register_features(sub: Any) -> None:
         "--backbone", type=Path, default=None, help="backbone checkpoint (default: shipped)"
     )
     ex.add_argument("--size", type=int, default=None, help="input size (default: checkpoint's)")
-    ex.add_argument("--runtime", default="auto", choices=("auto", "onnx", "torch"))
+    ex.add_argument("--runtime", default="auto", choices=BACKBONE_RUNTIMES)
     ex.add_argument("--batch", type=positive_int, default=64, help="frames per backbone call")
     ex.add_argument("--force", action="store_true", help="recompute even a valid cache")
     ex.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -326,9 +327,10 @@ def _bench_backbone(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise UserError(f"--sizes {args.sizes!r}: give comma-separated integers") from e
     runtimes = tuple(r for r in args.runtimes.split(",") if r)
-    bad = [r for r in runtimes if r not in ("onnx", "torch", "torch-plain")]
+    known = (*(r for r in BACKBONE_RUNTIMES if r != "auto"), "torch-plain")
+    bad = [r for r in runtimes if r not in known]
     if bad:
-        raise UserError(f"--runtimes: unknown {', '.join(bad)}; use onnx, torch, torch-plain")
+        raise UserError(f"--runtimes: unknown {', '.join(bad)}; use {', '.join(known)}")
     res = bench_backbone(
         sizes=sizes,
         runtimes=runtimes,
@@ -383,7 +385,7 @@ def _register_bench(sub: Any) -> None:
     r.add_argument("--model", default="bmlp", choices=BAYESIAN_KINDS, help="untrained head kind")
     r.add_argument("--run", type=Path, default=None, help="a trained run folder")
     r.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
-    r.add_argument("--runtime", default="auto", choices=("auto", "onnx", "torch"))
+    r.add_argument("--runtime", default="auto", choices=BACKBONE_RUNTIMES)
     r.add_argument("--T", type=positive_int, default=100, help="MC-dropout samples")
     r.add_argument("--threads", type=positive_int, default=None, help="backbone threads")
     r.add_argument("--frame-size", default=None, help="camera frames WxH (default: input size)")
@@ -400,6 +402,7 @@ def _register_bench(sub: Any) -> None:
             "examples:\n"
             "  grasp bench backbone\n"
             "  grasp bench backbone --sizes 224,128 --runtimes onnx,torch --json\n"
+            "  grasp bench backbone --sizes 160 --runtimes onnx,onnx-int8 --frames 300\n"
         ),
     )
     b.add_argument("--sizes", default="224,160,128,96", help="comma-separated input sizes")

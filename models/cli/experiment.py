@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shlex
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ from typing import Any
 
 from core.cliargs import HelpFormatter, LazyChoices, add_seed
 from core.errors import UserError
+from models.catalog import BACKBONE_RUNTIMES
 
 
 def register(subparsers: Any) -> None:
@@ -28,6 +30,8 @@ def register(subparsers: Any) -> None:
             "  grasp experiment --preset tiny --out runs/tiny --backbone random\n"
             "  grasp experiment --preset quick --out runs/quick --seed 1 --workers 2\n"
             "  grasp experiment --preset quick --out runs/quick3 --seeds 0,1,2   # mean ± sd\n"
+            "  grasp experiment --preset quick --out runs/quick-int8 --runtime onnx-int8 \\\n"
+            "      --dataset runs/quick/dataset   # the int8 backbone on the same frames\n"
             "  grasp experiment --preset paper --out runs/paper \\\n"
             "      --backbone models/checkpoints/backbone.pt\n"
             "  grasp experiment --preset quick --out runs/q3 --seeds 0,1,2 --ray auto\n"
@@ -58,6 +62,13 @@ def register(subparsers: Any) -> None:
         default=None,
         help="backbone checkpoint file, or 'random' for random weights (pipeline smoke "
         "test only); default: the shipped checkpoint",
+    )
+    p.add_argument(
+        "--runtime",
+        default=None,
+        choices=BACKBONE_RUNTIMES,
+        help="how the backbone runs for the features (default: the preset's; onnx-int8 "
+        "compares the int8 backbone, docs/backbone.md)",
     )
     p.add_argument(
         "--dataset",
@@ -96,7 +107,9 @@ def _run(args: argparse.Namespace) -> int:
     from models.experiment.report import check_claims
 
     if args.sweep is not None:
-        given = [f for f in ("preset", "seeds", "backbone", "dataset") if getattr(args, f)]
+        given = [
+            f for f in ("preset", "seeds", "backbone", "dataset", "runtime") if getattr(args, f)
+        ]
         if given or args.seed != 0:
             raise UserError(
                 "--sweep takes the preset, seeds and backbones from the sweep file; leave out "
@@ -123,10 +136,13 @@ def _run(args: argparse.Namespace) -> int:
 
         seeds = parse_seeds(args.seeds)
     executor = make_executor(args.ray)
+    chosen = EXPERIMENT_PRESETS[preset]
+    if args.runtime is not None:
+        chosen = dataclasses.replace(chosen, backbone_runtime=args.runtime)
     if seeds is not None:
-        return _run_seeds(args, EXPERIMENT_PRESETS[preset], seeds, out, command, executor)
+        return _run_seeds(args, chosen, seeds, out, command, executor)
     metrics = run_experiment(
-        EXPERIMENT_PRESETS[preset],
+        chosen,
         out,
         seed=args.seed,
         backbone=args.backbone,

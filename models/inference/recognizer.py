@@ -299,15 +299,16 @@ def load_recognizer(
     T: int = 100,
     seed: int = 0,
     load_backbone: bool = True,
+    runtime: str = "auto",
 ) -> BayesianRecognizer:
     """A recognizer for a run folder. Without ``backbone`` the default
-    ``models.backbone.extractor.Backbone`` at the run's input size is loaded (unless
-    ``load_backbone`` is False, for feature-only use)."""
+    ``models.backbone.extractor.Backbone`` at the run's input size is loaded on ``runtime``
+    (unless ``load_backbone`` is False, for feature-only use)."""
     run = load_run(Path(run_dir))
     if backbone is None and load_backbone:
         from models.backbone.extractor import Backbone
 
-        backbone = Backbone.load(input_size=run.config.input_size)
+        backbone = Backbone.load(input_size=run.config.input_size, runtime=runtime)
     if backbone is not None:
         if backbone.feature_dim != run.config.feature_dim:
             raise CheckpointError(
@@ -315,9 +316,19 @@ def load_recognizer(
                 f"this backbone gives {backbone.feature_dim}"
             )
         bid = getattr(backbone, "id", None)
-        if run.config.backbone_id is not None and bid is not None and bid != run.config.backbone_id:
-            raise CheckpointError(
-                f"{run.dir}: trained on features of backbone {run.config.backbone_id}, "
-                f"got backbone {bid}; pass the same backbone or retrain"
+        want = run.config.backbone_id
+        if want is not None and bid is not None and bid != want:
+            if getattr(backbone, "network_id", None) != want:
+                raise CheckpointError(
+                    f"{run.dir}: trained on features of backbone {want}, "
+                    f"got backbone {bid}; pass the same backbone or retrain"
+                )
+            # The same network at another precision (int8): its features approximate the
+            # ones the head and calibrator were fitted on (docs/backbone.md measures it).
+            log.warning(
+                "%s: trained on the fp32 features of backbone %s; running on its %s features",
+                run.dir,
+                want,
+                getattr(backbone, "runtime", "other"),
             )
     return BayesianRecognizer(run, backbone=backbone, T=T, seed=seed)

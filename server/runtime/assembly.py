@@ -36,7 +36,9 @@ def recognizer_loader(config: ConsoleConfig) -> RecognizerLoader:
 
         run_dir = shipped_run_dir(config.checkpoints, model)
         log.info("loading %s recognizer from %s", model, run_dir)
-        rec: Recognizer = load_recognizer(run_dir, seed=config.seed)
+        rec: Recognizer = load_recognizer(
+            run_dir, seed=config.seed, runtime=config.backbone_runtime
+        )
         return rec
 
     return load
