@@ -98,6 +98,10 @@ class ConsoleConfig(BaseSettings):
     )
     model: ModelName = Field("bmlp", description="recognizer the loop runs (a shipped model)")
     checkpoints: Path = Field(DEFAULT_CHECKPOINTS, description="folder of trained models")
+    backbone_runtime: Literal["auto", "onnx", "onnx-int8", "torch"] = Field(
+        "auto",
+        description="how the backbone runs: auto (ONNX fp32), onnx-int8 (docs/backbone.md)",
+    )
     threshold: float = THRESHOLD.field(0.5, description="θ: autonomy acts when p̂ ≥ θ")
     mode: Mode = Field("shared", description="shared control, or manual (autonomy off)")
     suspend_s: float = SUSPEND_S.field(3.0, description="autonomy pause after a manual command")
