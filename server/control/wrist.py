@@ -128,6 +128,9 @@ class WristConfig:
     manual_rate_deg_s: float = 60.0
     mode: Mode = "shared"
     grasp_angles: dict[int, float] = field(default_factory=dict)
+    #: class index → object name, for the reasons (``rotating to 45° for the mug``); a
+    #: class without a name reads ``class N``
+    target_names: dict[int, str] = field(default_factory=dict)
     heartbeat_timeout_s: float = 0.25
     hysteresis: float = 0.0
     dwell_frames: int = 1
@@ -154,6 +157,11 @@ class WristConfig:
                 lambda msg, k=k: WristConfigError(f"class {k}: {msg}"),  # type: ignore[misc]
             )
 
+    def what(self, target: int) -> str:
+        """How a reason names class ``target``: its object, else its index."""
+        name = self.target_names.get(target)
+        return f"the {name}" if name else f"class {target}"
+
     @property
     def effective_threshold(self) -> float:
         """θ as used: 1 in manual mode."""
@@ -176,6 +184,7 @@ class WristControlUnit:
     ) -> None:
         cfg = replace(config) if config is not None else WristConfig()
         cfg.grasp_angles = dict(cfg.grasp_angles)
+        cfg.target_names = dict(cfg.target_names)
         cfg.validate()
         self._cfg = cfg
         self._wrist = _clamp(float(initial_wrist_deg))
@@ -198,6 +207,7 @@ class WristControlUnit:
         """A copy of the current settings (change them with the ``set_*`` methods)."""
         c = replace(self._cfg)
         c.grasp_angles = dict(self._cfg.grasp_angles)
+        c.target_names = dict(self._cfg.target_names)
         return c
 
     def set_threshold(self, threshold: float) -> None:
@@ -384,18 +394,27 @@ class WristControlUnit:
             return AutonomyStatus(
                 AutonomyState.HOLDING,
                 None,
-                f"p ≥ θ for class {target} on {frames} of {self._cfg.dwell_frames} frames",
+                f"p ≥ θ for {self._cfg.what(target)} on {frames} of "
+                f"{self._cfg.dwell_frames} frames",
                 p,
                 target,
             )
         angle = self._cfg.grasp_angles.get(target)
         if angle is None:
             return AutonomyStatus(
-                AutonomyState.HOLDING, None, f"no grasp angle for class {target}", p, target
+                AutonomyState.HOLDING,
+                None,
+                f"no grasp angle for {self._cfg.what(target)}",
+                p,
+                target,
             )
         self._wrist = _clamp(angle)
         return AutonomyStatus(
-            AutonomyState.ACTIVE, None, f"rotating to {angle:g}° for class {target}", p, target
+            AutonomyState.ACTIVE,
+            None,
+            f"rotating to {angle:g}° for {self._cfg.what(target)}",
+            p,
+            target,
         )
 
     def _count_frame(self, target: int, estimate: Estimate | None) -> int:

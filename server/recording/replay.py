@@ -77,6 +77,24 @@ def recorded_frames(path: Path) -> list[RecordedFrame]:
     return out
 
 
+def target_names_of(meta: dict[str, str]) -> dict[int, str]:
+    """Class index → object name of the file's targets (empty for an older file), so
+    replayed reasons name the object as the console's did."""
+    return {int(t["index"]): str(t["name"]) for t in json.loads(meta.get("targets") or "[]")}
+
+
+def reason_target(reason: str | None, names: dict[int, str]) -> int | None:
+    """The class an autonomy reason acts for (``… for the mug`` or ``… for class 2``)."""
+    if not reason:
+        return None
+    by_name = {f"for the {n}": k for k, n in names.items()}
+    for phrase, k in by_name.items():
+        if reason.endswith(phrase):
+            return k
+    head, _, tail = reason.rpartition("for class ")
+    return int(tail) if head and tail.isdigit() else None
+
+
 def grasp_angles_of(meta: dict[str, str]) -> dict[int, float]:
     """Class index → grasp angle of the targets the console had (the ``targets`` of the
     file's ``grasp`` metadata). A file without them (written before they were recorded)
@@ -195,11 +213,13 @@ def replay(
     # Without the grasp angles every decision is "no grasp angle for class k": the
     # report would say autonomy never acted.
     angles = grasp_angles_of(meta)
+    names = target_names_of(meta)
     rec_cfg = WristConfig(
         threshold=float(settings.get("threshold", 0.5)),
         suspend_s=float(settings.get("suspend_s", 3.0)),
         mode="manual" if settings.get("mode") == "manual" else "shared",
         grasp_angles=angles,
+        target_names=names,
         hysteresis=float(settings.get("hysteresis", 0.0)),
         dwell_frames=int(settings.get("dwell_frames", 1)),
     )
@@ -208,6 +228,7 @@ def replay(
         suspend_s=rec_cfg.suspend_s,
         mode=rec_cfg.mode,
         grasp_angles=angles,
+        target_names=names,
         hysteresis=rec_cfg.hysteresis if hysteresis is None else float(hysteresis),
         dwell_frames=rec_cfg.dwell_frames if dwell_frames is None else int(dwell_frames),
     )
@@ -266,7 +287,11 @@ def replay(
     dp = [abs(r["recorded_p"] - r["replay_p"]) for r in both]
     rec_trace = autonomy_trace(recorded, rec_cfg)
     console_acted = [
-        {"t": (m.log_time - t0) / 1e9, "reason": m.decoded.get("reason")}
+        {
+            "t": (m.log_time - t0) / 1e9,
+            "reason": m.decoded.get("reason"),
+            "target": reason_target(m.decoded.get("reason"), names),
+        }
         for m in messages(path, topics={"/autonomy"})
         if m.decoded.get("state") == "active"
     ]

@@ -96,6 +96,7 @@ class Console(Listeners):
                 manual_rate_deg_s=config.manual_rate_deg_s,
                 mode=config.mode,
                 grasp_angles={t.index: t.grasp_angle_deg for t in self.targets},
+                target_names={t.index: t.name for t in self.targets},
                 heartbeat_timeout_s=config.heartbeat_timeout_s,
                 hysteresis=config.hysteresis,
                 dwell_frames=config.dwell_frames,

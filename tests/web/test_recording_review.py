@@ -69,14 +69,25 @@ def test_scrub_a_sessions_recording_and_download_it(
     )
     assert frame_loaded()
     expect(page.get_by_test_id("rec-p")).to_have_text("p̂ 0.80")  # the stand-in's p̂
-    expect(page.get_by_test_id("rec-key")).to_have_text("last key keyup left")
+    expect(page.get_by_test_id("rec-key")).to_have_text("last key: ← released")
     expect(page.get_by_test_id("rec-autonomy")).not_to_have_text("autonomy –")
     assert review.get_attribute("data-autonomy") in ("active", "holding", "suspended", "blocked")
 
     # Back to the start: before the key press.
     page.keyboard.press("Home")
     expect(review).to_have_attribute("data-t", "0.000", timeout=TIMEOUT_MS)
-    expect(page.get_by_test_id("rec-key")).to_have_text("last key –")
+    expect(page.get_by_test_id("rec-key")).to_have_text("last key: –")
+
+    # Each → is one camera frame, not a millisecond.
+    tl = served.api().get(f"/api/sessions/{sid}/recordings/0/timeline").json()
+    for k in range(1, 6):
+        page.keyboard.press("ArrowRight")
+        expect(review).to_have_attribute("data-frame-t", str(tl["frames"][k]), timeout=TIMEOUT_MS)
+    page.keyboard.press("ArrowLeft")
+    expect(review).to_have_attribute("data-frame-t", str(tl["frames"][4]), timeout=TIMEOUT_MS)
+    # The server's reason names the object, as the console page does.
+    page.keyboard.press("End")
+    expect(page.get_by_test_id("rec-autonomy")).not_to_contain_text("class ")
 
     # A click on the chart moves the time there.
     box = page.get_by_test_id("rec-chart").locator(".u-over").bounding_box()

@@ -418,3 +418,16 @@ def test_hysteresis_and_dwell_are_validated() -> None:
         unit(hysteresis=0.6)
     with pytest.raises(UserError):
         unit(dwell_frames=0)
+
+
+def test_reasons_name_the_object_not_the_class_index() -> None:
+    """The recording, the audit log and replay read what the page says: the object."""
+    names = {0: "bottle", 1: "mug", 2: "box"}
+    u = unit(target_names=names)
+    u.update(est(1, 0.8), 0.0)
+    assert u.status.reason == "rotating to 45° for the mug"
+    assert u.config.target_names == names
+    # a class the console has no name for still says which one
+    bare = unit()
+    bare.update(est(3, 0.9), 0.0)
+    assert bare.status.reason == "rotating to 90° for class 3"

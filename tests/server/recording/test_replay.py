@@ -139,8 +139,9 @@ def test_replay_through_the_recorded_model_acts_when_the_console_did(tmp_path: P
     path = record_run(tmp_path, model="bmlp", targets=[2, 0])
     r = replay(path, CHECKPOINTS / "bmlp")
     assert r["grasp_angles"] == {str(k): a for k, a in sim_grasp_angles().items()}
-    # "rotating to 90° for class 2": the class the console turned the wrist to
-    console = [(round(a["t"], 6), int(a["reason"].rsplit(" ", 1)[1])) for a in r["console_acted"]]
+    # "rotating to 90° for the box": the object the console turned the wrist to
+    console = [(round(a["t"], 6), a["target"]) for a in r["console_acted"]]
+    assert all(" for the " in a["reason"] for a in r["console_acted"])
     assert console, "the console never acted on this run"
     for trace in ("recorded_acted", "replay_acted"):
         assert [(round(a["t"], 6), a["target"]) for a in r[trace]] == console, trace

@@ -178,3 +178,21 @@ def test_sim_console_with_bayesian_recognizers_and_model_switch(tmp_path: Path) 
     assert m.entropy is not None and m.entropy >= 0 and m.mutual_info is not None
     assert 0.0 <= (m.p_calibrated or 0.0) <= 1.0
     assert later[-1].model == "bgru"
+
+
+def test_the_consoles_autonomy_reasons_name_the_object() -> None:
+    """What the recording's /autonomy and replay carry reads as the page does."""
+    from tests.server.conftest import make_console
+
+    console, _arm = make_console()
+    console.recognizer.p = 0.9  # confident: autonomy acts
+    try:
+        target = console.targets[console.recognizer.target]
+        name, angle = target.name, target.grasp_angle_deg
+        reasons = []
+        for _ in range(5):  # the first ticks connect the devices
+            console.loop.run_once()
+            reasons.append(console.unit.status.reason)
+        assert f"rotating to {angle:g}° for the {name}" in reasons, reasons
+    finally:
+        console.loop.close_devices()

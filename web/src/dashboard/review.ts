@@ -23,6 +23,27 @@ export function lastAtOrBefore(ts: readonly number[], t: number): number {
   return got;
 }
 
+const KEY_NAMES: Record<string, string> = { left: "←", right: "→", space: "space" };
+
+/** A recorded operator message in the words of the console page. */
+export function keyWords(type: string, key: string | null): string {
+  const k = key === null ? "" : (KEY_NAMES[key] ?? key);
+  switch (type) {
+    case "keydown":
+      return `${k} pressed`;
+    case "keyup":
+      return `${k} released`;
+    case "release_all":
+      return "every key let go (focus lost or reconnect)";
+    case "estop":
+      return "emergency stop";
+    case "rearm":
+      return "re-armed";
+    default:
+      return `${type} ${k}`.trim();
+  }
+}
+
 const AUTONOMY_COLORS: Record<string, string> = {
   active: "rgba(16,185,129,0.18)",
   suspended: "rgba(245,158,11,0.18)",
@@ -45,6 +66,16 @@ export class RecordingReview {
 
   constructor() {
     this.scrub.addEventListener("input", () => this.seek(Number(this.scrub.value)));
+    // The arrow keys step one camera frame (frames are not evenly spaced, so no slider
+    // step fits them); dragging and Home/End stay continuous.
+    this.scrub.addEventListener("keydown", (ev) => {
+      const dir = { ArrowRight: 1, ArrowUp: 1, ArrowLeft: -1, ArrowDown: -1 }[ev.key];
+      if (dir === undefined || this.tl === null) return;
+      ev.preventDefault();
+      const t = this.stepFrame(dir);
+      this.scrub.value = String(t);
+      this.seek(t);
+    });
     this.picker.addEventListener("change", () => void this.load(Number(this.picker.value)));
   }
 
@@ -87,7 +118,7 @@ export class RecordingReview {
     this.host.dataset["complete"] = String(tl.complete);
     this.scrub.min = "0";
     this.scrub.max = String(tl.duration_s);
-    this.scrub.step = "0.001";
+    this.scrub.step = "any";
     this.drawChart(tl);
     this.host.dataset["ready"] = "true";
     this.seek(0);
@@ -117,7 +148,7 @@ export class RecordingReview {
         },
         axes: [
           { stroke: muted, grid, ticks: grid, values: (_u, s) => s.map((v) => `${Number(v.toFixed(1))} s`) },
-          { stroke: muted, grid, ticks: grid, scale: "y", label: "p̂ · nats", size: 44 },
+          { stroke: muted, grid, ticks: grid, scale: "y", label: "probability p̂ · uncertainty (nats)", size: 44 },
           { stroke: muted, scale: "deg", side: 1, grid: { show: false }, label: "wrist °", size: 44 },
         ],
         series: [
@@ -210,6 +241,15 @@ export class RecordingReview {
     });
   }
 
+  /** The time of the camera frame ``dir`` (±1) frames from the one shown. */
+  private stepFrame(dir: number): number {
+    const frames = this.tl?.frames ?? [];
+    if (frames.length === 0) return this.t;
+    const shown = Math.max(0, lastAtOrBefore(frames, this.t)); // before the first: the first
+    const next = Math.min(frames.length - 1, Math.max(0, shown + dir));
+    return frames[next] ?? this.t;
+  }
+
   /** Show everything at ``t`` seconds into the recording. */
   seek(t: number): void {
     const tl = this.tl;
@@ -243,16 +283,25 @@ export class RecordingReview {
     this.readout.replaceChildren(
       el("span", { testid: "rec-t", text: `${this.t.toFixed(2)} s` }),
       el("span", { testid: "rec-target", text: `target ${ei >= 0 ? (e.target[ei] ?? "–") : "–"}` }),
-      el("span", { testid: "rec-p", text: `p̂ ${fmt(p, 2)}` }),
-      el("span", { text: `H ${fmt(ei >= 0 ? (e.entropy[ei] ?? null) : null, 2)}` }),
-      el("span", { text: `MI ${fmt(ei >= 0 ? (e.mutual_info[ei] ?? null) : null, 3)}` }),
-      el("span", { text: `σ² ${fmt(ei >= 0 ? (e.data_uncertainty[ei] ?? null) : null, 2)}` }),
+      el("span", { testid: "rec-p", text: `p̂ ${fmt(p, 2)}`, title: "calibrated probability that the target is right (0–1)" }),
+      el("span", {
+        text: `entropy ${fmt(ei >= 0 ? (e.entropy[ei] ?? null) : null, 2)} nats`,
+        title: "predictive entropy: overall uncertainty, in nats (0 = certain)",
+      }),
+      el("span", {
+        text: `mutual info ${fmt(ei >= 0 ? (e.mutual_info[ei] ?? null) : null, 3)} nats`,
+        title: "mutual information: how much the model itself is unsure, in nats",
+      }),
+      el("span", {
+        text: `data unc. σ² ${fmt(ei >= 0 ? (e.data_uncertainty[ei] ?? null) : null, 2)}`,
+        title: "data uncertainty: noise in the image itself, a variance σ² (no unit)",
+      }),
       el("span", {
         testid: "rec-wrist",
         text: `wrist ${fmt(wi >= 0 ? (tl.wrist.commanded[wi] ?? null) : null, 1)}° → ${fmt(wi >= 0 ? (tl.wrist.actual[wi] ?? null) : null, 1)}°`,
       }),
       el("span", { testid: "rec-autonomy", text: `autonomy ${a?.state ?? "–"}${a?.reason ? ` (${a.reason})` : ""}` }),
-      el("span", { testid: "rec-key", text: `last key ${k === undefined ? "–" : `${k.type} ${k.key ?? ""}`}` }),
+      el("span", { testid: "rec-key", text: `last key: ${k === undefined ? "–" : keyWords(k.type, k.key)}` }),
     );
     this.plot?.redraw(false, false);
   }
