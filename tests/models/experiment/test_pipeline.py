@@ -218,6 +218,10 @@ def test_tiny_preset_end_to_end_and_resume(tmp_path: Path) -> None:
         "calnet_data_uncertainty",
     } <= set(doc["posthoc"])
     assert set(doc["extra_sensing"]["GrTj"]) == {"BMLP", "BGRU"}
+    # the rendered reaches carry the speed the gesture is recognised on: every trial's is
+    gesture = doc["grtj_gesture"]
+    assert gesture["trials_recognised"] == gesture["trials"] > 0
+    assert 0 < gesture["frames"]["from_gesture"] < gesture["frames"]["all_motion"]
     assert len(doc["claims"]) == 4
     assert any("random weights" in n for n in doc["notes"])
     for name in doc["figures"].values():
