@@ -4,7 +4,6 @@ clock, so the rates are exact."""
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -36,11 +35,13 @@ class SlowRecognizer(FakeRecognizer):
 
 
 class EveryNthCamera(FakeCamera):
-    """A new frame only every ``n``-th read (the same frame again in between)."""
+    """A new frame only every ``n``-th read (the same frame again in between), stamped by
+    the test's clock: a real-clock stamp would make a frame's age depend on how long the
+    machine has been up (the fake clock starts at 1000 s)."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, clock: Clock, n: int) -> None:
         super().__init__()
-        self.n, self.reads = n, 0
+        self.clock, self.n, self.reads = clock, n, 0
         self.frame: Frame | None = None
 
     def read(self) -> Frame:
@@ -48,7 +49,7 @@ class EveryNthCamera(FakeCamera):
         if self.frame is None or self.reads % self.n == 0:
             self.index += 1
             rgb = np.zeros((8, 8, 3), np.uint8)
-            self.frame = Frame(rgb=rgb, t=time.monotonic(), source="nth", index=self.index)
+            self.frame = Frame(rgb=rgb, t=self.clock(), source="nth", index=self.index)
         return self.frame
 
 
@@ -74,7 +75,7 @@ def _run(console: Console, clock: Clock, ticks: int, period_s: float) -> None:
 
 def test_healthy_loop_and_camera_are_ok() -> None:
     clock = Clock()
-    c = _console(clock, camera=EveryNthCamera(1))
+    c = _console(clock, camera=EveryNthCamera(clock, 1))
     _run(c, clock, 90, 1 / 30)
     h = c.health()
     assert h.status == "ok" and h.warnings == []
@@ -83,7 +84,7 @@ def test_healthy_loop_and_camera_are_ok() -> None:
 
 def test_slow_camera_degrades_health() -> None:
     clock = Clock()
-    c = _console(clock, camera=EveryNthCamera(5))  # 6 new frames/s at 30 Hz
+    c = _console(clock, camera=EveryNthCamera(clock, 5))  # 6 new frames/s at 30 Hz
     _run(c, clock, 90, 1 / 30)
     h = c.health()
     assert h.status == "degraded" and h.devices_healthy
@@ -93,7 +94,7 @@ def test_slow_camera_degrades_health() -> None:
 
 def test_slow_loop_with_overruns_degrades_health() -> None:
     clock = Clock()
-    c = _console(clock, camera=EveryNthCamera(1), step_s=0.05)  # 50 ms per cycle
+    c = _console(clock, camera=EveryNthCamera(clock, 1), step_s=0.05)  # 50 ms per cycle
     _run(c, clock, 60, 1 / 30)
     h = c.health()
     assert h.status == "degraded"
@@ -103,6 +104,6 @@ def test_slow_loop_with_overruns_degrades_health() -> None:
 
 def test_too_few_ticks_give_no_rate_warning() -> None:
     clock = Clock()
-    c = _console(clock, camera=EveryNthCamera(5), step_s=0.05)
+    c = _console(clock, camera=EveryNthCamera(clock, 5), step_s=0.05)
     _run(c, clock, 5, 1 / 30)
     assert c.health().warnings == []
