@@ -37,7 +37,9 @@ from tests.web.stand_ins import (
     SyntheticCamera,
 )
 
-TIMEOUT_MS = 5000
+# How long a wait for the page may take: a bound, not a timing claim. Generous, so that a
+# loaded 2-core machine (a full run beside other work) never fails a correct page.
+TIMEOUT_MS = 15_000
 
 #: username → (password, role)
 USERS: dict[str, tuple[str, str]] = {
