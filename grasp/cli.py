@@ -30,6 +30,7 @@ REGISTRARS: tuple[str, ...] = (
     "models.cli.heads",
     "models.cli.backbone",
     "models.cli.experiment",
+    "models.cli.robustness",
     "hardware.cli",
     "server.cli.console",
     "server.cli.study",

@@ -10,6 +10,8 @@ path. The file is written atomically: an interrupted run never leaves half a PNG
   (Evident, Noisy, UfBg, UdTg, Ambiguous), one panel per (row, column).
 * :func:`plot_reliability` — Fig. 7: reliability diagrams over confidence histograms.
 * :func:`plot_sr_npc` — Fig. 8: SR vs NPC curves per model, one panel per test set.
+* :func:`plot_robustness` — the corruption benchmark: accuracy and confident-error rate
+  against severity, one line per corruption, one row of panels per model.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -36,6 +39,7 @@ __all__ = [
     "GROUP_ORDER",
     "plot_cdf_grid",
     "plot_reliability",
+    "plot_robustness",
     "plot_sr_npc",
     "plot_trial_trace",
 ]
@@ -297,6 +301,54 @@ def plot_sr_npc(
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
+
+
+def plot_robustness(
+    path: Path,
+    summary: Mapping[str, Any],
+    *,
+    metrics: Sequence[tuple[str, str]] = (
+        ("accuracy", "accuracy"),
+        ("confident_error@0.5", "confident errors, θ = 0.5"),
+        ("auroc", "AUROC of p̂ for errors"),
+    ),
+    size_px: tuple[int, int] | None = None,
+) -> Path:
+    """The corruption benchmark (``models.experiment.robustness.summarize``): per model
+    (rows) and metric (columns), the metric against severity (0 = as rendered), one line
+    per corruption."""
+    models = list(summary.get("models") or {})
+    if not models:
+        raise ValueError("plot_robustness needs at least one model")
+    if size_px is None:
+        size_px = (330 * len(metrics) + 160, 280 * len(models) + 40)
+    fig = _figure(size_px)
+    axes = fig.subplots(len(models), len(metrics), squeeze=False)
+    cmap = plt.get_cmap("tab20")
+    for r, model in enumerate(models):
+        rows = summary["models"][model]
+        clean = (rows.get("none") or {}).get("by_severity", {}).get("0", {})
+        names = [c for c in rows if c != "none"]
+        for c_idx, (key, label) in enumerate(metrics):
+            ax = axes[r][c_idx]
+            for i, name in enumerate(names):
+                by_sev = rows[name].get("by_severity") or {}
+                sev = sorted(int(k) for k in by_sev)
+                xs = [0, *sev]
+                ys = [_nan(clean.get(key)), *(_nan(by_sev[str(k)].get(key)) for k in sev)]
+                ax.plot(xs, ys, "-", marker=".", ms=4, color=cmap(i % 20), label=name)
+            ax.set_xlim(-0.2, 5.2)
+            ax.set_ylim(0, 1.02)
+            ax.set_xlabel("severity (0 = as rendered)", fontsize=8)
+            ax.set_title(f"{model} — {label}", fontsize=9)
+            ax.tick_params(labelsize=7)
+        axes[r][-1].legend(fontsize=6, loc="center left", bbox_to_anchor=(1.02, 0.5))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _nan(x: Any) -> float:
+    return float(x) if isinstance(x, int | float) else float("nan")
 
 
 def _model_key(name: str) -> tuple[int, str]:

@@ -16,7 +16,11 @@ unit                output                                            after
 :func:`train_run`         ``WORK/runs/<regime>/<model>/head.pt``            features
 :func:`calibrate_run`     ``…/calibrator.pt`` (Bayesian models only)        train
 :func:`evaluate_run`      ``WORK/results/<regime>/<model>/<set>.npz``       calibrate
+:func:`robustness_run`    ``WORK/results/robustness.json``                  calibrate
 ==================  ================================================  ==================
+
+``robustness_run`` is the corruption benchmark (:mod:`models.experiment.robustness`) of
+the Bayesian models trained on all data, at the preset's size (:data:`ROBUSTNESS_SIZES`).
 
 ``evaluate_run`` also fits the post-hoc baselines (temperature scaling, isotonic
 regression, single-input calibration nets) on the validation split: they are cheap and
@@ -58,6 +62,7 @@ __all__ = [
     "recorded_seconds",
     "recorded_split_seconds",
     "render_split",
+    "robustness_run",
     "train_run",
 ]
 
@@ -108,6 +113,19 @@ EXPERIMENT_PRESETS: dict[str, ExperimentPreset] = {
     "paper": ExperimentPreset(
         "paper", "paper", epochs=100, patience=10, T=100, calib_epochs=200, calib_patience=20
     ),
+}
+
+#: The corruption benchmark of each preset: every corruption at these severities, on this
+#: many trials per test set (and only their last frames where ``tail_frames`` is set). The
+#: smaller presets run severity 5 on the end of one reach per set: a check of the plumbing
+#: that costs seconds, not a measurement. ``threads``: the backbone's for this unit (None:
+#: the experiment's); on batches of a few frames one thread beats a pool whose threads
+#: wait for each other on every layer (10× on a loaded 2-core machine: 3 s against 31 s
+#: for the tiny preset).
+ROBUSTNESS_SIZES: dict[str, dict[str, Any]] = {
+    "tiny": {"severities": (5,), "trials": 1, "tail_frames": 4, "threads": 1},
+    "quick": {"severities": (5,), "trials": 1, "tail_frames": 8, "threads": 1},
+    "paper": {"severities": (1, 2, 3, 4, 5), "trials": 16, "tail_frames": None, "threads": None},
 }
 
 #: Dataset splits the experiment reads (the GrTj noisy/ufbg/udtg splits are not used).
@@ -567,3 +585,63 @@ def evaluate_run(spec: RunSpec) -> float:
     seconds = time.perf_counter() - t0
     write_json_atomic(record, {"seconds": round(seconds, 2)})
     return seconds
+
+
+def robustness_config(preset: ExperimentPreset, seed: int) -> Any:
+    """The :class:`models.experiment.robustness.RobustnessConfig` of ``preset``."""
+    from models.experiment.robustness import RobustnessConfig
+
+    size = ROBUSTNESS_SIZES.get(preset.name, ROBUSTNESS_SIZES["paper"])
+    return RobustnessConfig(
+        severities=tuple(size["severities"]),
+        trials=size["trials"],
+        tail_frames=size["tail_frames"],
+        seed=int(seed),
+        T=preset.T,
+    )
+
+
+def robustness_path(work: Path) -> Path:
+    from models.experiment.robustness import RESULT_FILE
+
+    return Path(work) / "results" / RESULT_FILE
+
+
+def robustness_run(
+    work: Path,
+    data_root: Path,
+    backbone: BackboneRef,
+    runs: tuple[tuple[str, str], ...],
+    preset: ExperimentPreset,
+    seed: int,
+    progress: bool,
+) -> float:
+    """The corruption benchmark of ``runs`` (model name, run folder) on the experiment's
+    Clean and UfBg frames (kept when one with the same settings is there); returns the
+    seconds."""
+    from dataclasses import replace
+
+    from models.experiment.report import jsonable
+    from models.experiment.robustness import BenchmarkModel, run_benchmark
+
+    t0 = time.perf_counter()
+    cfg = robustness_config(preset, seed)
+    threads = ROBUSTNESS_SIZES.get(preset.name, ROBUSTNESS_SIZES["paper"])["threads"]
+    if threads is not None:
+        backbone = replace(backbone, threads=int(threads))
+    path = robustness_path(work)
+    old = _read_json(path)
+    if old.get("config") == jsonable(cfg.to_dict()) and sorted(old.get("models") or {}) == sorted(
+        name for name, _ in runs
+    ):
+        return time.perf_counter() - t0
+    with _one_thread():
+        doc = run_benchmark(
+            [BenchmarkModel(Path(run), name) for name, run in runs],
+            data_root,
+            cfg,
+            backbone=LazyBackbone(backbone),
+            progress=progress,
+        )
+    write_json_atomic(path, jsonable(doc))
+    return time.perf_counter() - t0
