@@ -34,9 +34,10 @@ export class StatusLine {
     setText(this.el, text);
     this.el.classList.toggle("error", error);
     setData(this.el, "count", String(this.shown));
-    this.el.classList.remove("flash");
-    void this.el.offsetWidth; // restart the animation
-    this.el.classList.add("flash");
+    // restart the flash animation (an attribute: the class list stays the state's)
+    delete this.el.dataset["flash"];
+    void this.el.offsetWidth;
+    this.el.dataset["flash"] = "";
     if (this.timer !== null) window.clearTimeout(this.timer);
     this.timer = null;
     const ttl = opts.ttlMs ?? (error ? ERROR_MS : INFO_MS);
@@ -55,7 +56,8 @@ export class StatusLine {
     this.until = null;
     this.shown = 0;
     setText(this.el, "");
-    this.el.classList.remove("error", "flash");
+    this.el.classList.remove("error");
+    delete this.el.dataset["flash"];
     setData(this.el, "count", "0");
   }
 }
