@@ -28,6 +28,8 @@ from server.auth.lease import LeaseState
 from server.auth.service import Auth
 from server.auth.web import install_one_time_login
 from server.backend import ConsoleBackend
+from server.serving.connections import limited_protocol
+from server.serving.limits import MAX_BODY, ServerLimits
 from server.wire.protocol import (
     PROTOCOL_VERSION,
     ReleaseAll,
@@ -121,6 +123,7 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
         lifespan=lifespan,
         docs_url=None,  # served below, behind the login
         openapi_url=None,
+        max_body_size=MAX_BODY,  # 413 beyond; smaller per route (docs/security.md)
     )
     app.state.console = backend
     app.state.auth = auth
@@ -167,7 +170,8 @@ class ServerThread:
 
     The socket is bound in the constructor (``port`` is then the bound port, useful
     with port 0); ``start()`` returns once uvicorn serves; ``stop()`` shuts down
-    gracefully and joins.
+    gracefully and joins. ``limits``: connection caps, header and body timeouts, and
+    the proxies whose forwarded headers are trusted (:mod:`server.serving`).
     """
 
     def __init__(
@@ -179,16 +183,26 @@ class ServerThread:
         send_buffer_bytes: int | None = DEFAULT_SEND_BUFFER,
         ssl_certfile: Path | None = None,
         ssl_keyfile: Path | None = None,
+        limits: ServerLimits | None = None,
     ) -> None:
+        limits = limits or ServerLimits()
         self._started = threading.Event()
         self._failed: BaseException | None = None
+        proxies = list(limits.forwarded_allow_ips)
         config = uvicorn.Config(
             app,
             host=host,
             port=port,
             log_level="warning",
             lifespan="on",
+            http=limited_protocol(limits),
             ws="websockets-sansio",
+            ws_max_size=limits.ws_max_message,
+            h11_max_incomplete_event_size=limits.max_header_bytes,
+            # X-Forwarded-For / -Proto only from the proxies the config names: uvicorn's
+            # default trusts 127.0.0.1, where anyone on this machine can claim any address.
+            proxy_headers=bool(proxies),
+            forwarded_allow_ips=proxies or [],
             timeout_graceful_shutdown=2,
             ssl_certfile=str(ssl_certfile) if ssl_certfile is not None else None,
             ssl_keyfile=str(ssl_keyfile) if ssl_keyfile is not None else None,

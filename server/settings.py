@@ -29,18 +29,27 @@ import tomllib
 from collections.abc import Mapping
 from contextvars import ContextVar
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 from pydantic.fields import FieldInfo
 from pydantic_settings import (
     BaseSettings,
+    NoDecode,
     PydanticBaseSettingsSource,
     SettingsConfigDict,
 )
 
 from core.errors import UserError
 from server.control.devices import DevicesConfig
+from server.serving.limits import (
+    BODY_TIMEOUT_S,
+    HEADER_TIMEOUT_S,
+    MAX_CONNECTIONS,
+    MAX_CONNECTIONS_PER_CLIENT,
+    ServerLimits,
+    check_proxy_addresses,
+)
 from server.wire.protocol import Settings as WireSettings
 from server.wire.vocabulary import (
     DWELL_FRAMES,
@@ -137,6 +146,26 @@ class ConsoleConfig(BaseSettings):
     insecure_remote: bool = Field(
         False, description="allow a non-loopback bind without TLS (passwords in clear text)"
     )
+    forwarded_allow_ips: Annotated[list[str], NoDecode] = Field(
+        [],
+        description="reverse proxies (IPs or networks) whose X-Forwarded-For/-Proto are "
+        "trusted; empty: none, the client address is the TCP peer (docs/security.md)",
+    )
+    header_timeout_s: float = Field(
+        HEADER_TIMEOUT_S, gt=0.0, le=300.0, description="a client's time to send request headers"
+    )
+    body_timeout_s: float = Field(
+        BODY_TIMEOUT_S, gt=0.0, le=300.0, description="a client's time to send a request body"
+    )
+    max_connections: int = Field(
+        MAX_CONNECTIONS, ge=1, le=100_000, description="open connections; more get 503"
+    )
+    max_connections_per_client: int = Field(
+        MAX_CONNECTIONS_PER_CLIENT,
+        ge=1,
+        le=100_000,
+        description="open connections from one address (trusted proxies excepted)",
+    )
     recordings_dir: Path = Field(
         DEFAULT_RECORDINGS, description="MCAP recordings: every study session, free runs"
     )
@@ -169,9 +198,33 @@ class ConsoleConfig(BaseSettings):
             )
         return self
 
+    @field_validator("forwarded_allow_ips", mode="before")
+    @classmethod
+    def _split_proxies(cls, v: Any) -> Any:
+        # "10.0.0.5,10.0.0.6" (a flag, GRASP_FORWARDED_ALLOW_IPS) or a JSON/TOML list
+        if isinstance(v, str):
+            v = v.strip()
+            return json.loads(v) if v.startswith("[") else [p for p in v.split(",") if p.strip()]
+        return v
+
+    @field_validator("forwarded_allow_ips")
+    @classmethod
+    def _check_proxies(cls, v: list[str]) -> list[str]:
+        return list(check_proxy_addresses(v))
+
     @property
     def tls(self) -> bool:
         return self.ssl_certfile is not None
+
+    def server_limits(self) -> ServerLimits:
+        """What the web server enforces on its clients (:mod:`server.serving`)."""
+        return ServerLimits(
+            header_timeout_s=self.header_timeout_s,
+            body_timeout_s=self.body_timeout_s,
+            max_connections=self.max_connections,
+            max_connections_per_client=self.max_connections_per_client,
+            forwarded_allow_ips=tuple(self.forwarded_allow_ips),
+        )
 
     def wire_settings(self) -> WireSettings:
         return WireSettings(

@@ -107,11 +107,26 @@ def _add_console_flags(p: argparse.ArgumentParser, *, devices: bool) -> None:
             default=argparse.SUPPRESS,
             help="allow a non-loopback --host without TLS (passwords travel in clear text)",
         )
+        p.add_argument(
+            "--forwarded-allow-ips",
+            dest="forwarded_allow_ips",
+            metavar="IPS",
+            default=argparse.SUPPRESS,
+            help="comma-separated addresses of reverse proxies whose X-Forwarded-For is "
+            "trusted (default: none)",
+        )
 
 
 def _overrides(args: argparse.Namespace, **fixed: Any) -> dict[str, Any]:
     keys = ("host", "port", "viser_port", "devices", "model", "checkpoints", "threshold", "mode")
-    extra = ("rate_hz", "database_url", "ssl_certfile", "ssl_keyfile", "insecure_remote")
+    extra = (
+        "rate_hz",
+        "database_url",
+        "ssl_certfile",
+        "ssl_keyfile",
+        "insecure_remote",
+        "forwarded_allow_ips",
+    )
     out = {k: getattr(args, k, None) for k in (*keys, *extra)}
     if getattr(args, "record", None) is not None:  # --record DIR
         out["record"] = True
@@ -171,6 +186,7 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
             port=config.port,
             ssl_certfile=config.ssl_certfile,
             ssl_keyfile=config.ssl_keyfile,
+            limits=config.server_limits(),
         )
     except OSError as e:
         study.close()

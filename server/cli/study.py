@@ -48,8 +48,9 @@ def study_app(service: Any, auth: Any) -> Any:
 
     from server.routes import auth as auth_routes
     from server.routes.study import attach_study, router
+    from server.serving.limits import MAX_BODY
 
-    app = FastAPI(title="Grasp Console study API")
+    app = FastAPI(title="Grasp Console study API", max_body_size=MAX_BODY)
     app.state.auth = auth
     app.include_router(auth_routes.router)
     app.include_router(router)

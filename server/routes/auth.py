@@ -23,6 +23,7 @@ from server.auth.deps import (
 from server.auth.lease import CONTROL_ROLES, LeaseError, LeaseState
 from server.auth.roles import Role
 from server.auth.service import LoginRefused, Principal
+from server.serving.limits import MAX_LOGIN_BODY
 from server.wire.protocol import MAX_INT
 
 router = APIRouter(prefix="/api", tags=["auth"])
@@ -55,7 +56,9 @@ class Lease(BaseModel):
 
 class HandoverRequest(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True)
-    to: str | None = Field(None, description="recipient; default: the pending requester")
+    to: str | None = Field(
+        None, max_length=64, description="recipient; default: the pending requester"
+    )
 
 
 class AuditItem(BaseModel):
@@ -96,7 +99,12 @@ def _me(p: Principal, auth: AuthDep) -> Me:
 @router.post(
     "/login",
     response_model=LoginResponse,
-    responses={401: {"description": "wrong credentials"}, 429: {"description": "throttled"}},
+    responses={
+        401: {"description": "wrong credentials"},
+        413: {"description": "body over 4 KiB"},
+        429: {"description": "throttled"},
+    },
+    max_body_size=MAX_LOGIN_BODY,
 )
 def login(body: LoginRequest, request: Request, response: Response, auth: AuthDep) -> Any:
     """Check the password; set the session cookie and return the token."""

@@ -118,3 +118,69 @@ def test_bad_control_frames_get_a_refusal_and_keep_the_socket(serve) -> None:  #
             assert ack.ok, ack.error
 
     asyncio.run(main())
+
+
+def _raw_exchange(s: Any, head: bytes, body: bytes = b"") -> bytes:
+    """Send ``head`` (request line and headers) and ``body``; the server's answer (head
+    and its ``content-length`` of body)."""
+    import socket
+
+    port = int(s.url.rsplit(":", 1)[1])
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        sock.sendall(head + b"\r\n" + body)
+        out = b""
+        while b"\r\n\r\n" not in out:
+            chunk = sock.recv(65536)
+            assert chunk, f"closed without an answer: {out!r}"
+            out += chunk
+        top, rest = out.split(b"\r\n\r\n", 1)
+        length = next(
+            int(line.split(b":", 1)[1])
+            for line in top.split(b"\r\n")
+            if line.lower().startswith(b"content-length:")
+        )
+        while len(rest) < length:
+            chunk = sock.recv(65536)
+            assert chunk, "closed mid-answer"
+            rest += chunk
+        return top + b"\r\n\r\n" + rest
+
+
+def test_a_huge_login_body_is_refused_before_it_is_read(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve()
+    # 100 MiB announced, a few bytes sent: the answer comes without waiting for the rest.
+    head = (
+        b"POST /api/login HTTP/1.1\r\nHost: x\r\ncontent-type: application/json\r\n"
+        b"content-length: %d\r\n" % (100 * 1024 * 1024)
+    )
+    got = _raw_exchange(s, head, b'{"username": "')
+    assert got.startswith(b"HTTP/1.1 413 "), got[:200]
+
+
+def test_a_chunked_body_over_the_route_limit_is_413(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve()
+
+    def chunks() -> Any:
+        yield b'{"username": "op", "password": "'
+        for _ in range(8):
+            yield b"x" * 1024
+        yield b'"}'
+
+    r = httpx.post(
+        f"{s.url}/api/login", content=chunks(), headers={"content-type": "application/json"}
+    )
+    assert r.status_code == 413
+    # Under the limit, the same route answers as usual.
+    assert (
+        httpx.post(f"{s.url}/api/login", json={"username": "op", "password": "x"}).status_code
+        == 401
+    )
+
+
+def test_an_oversized_handover_is_not_echoed(serve) -> None:  # type: ignore[no-untyped-def]
+    s = serve()
+    long = "a" * 50_000  # within the 64 KiB body limit, over the 64-character username
+    r = s.http.post(f"{s.url}/api/lease/handover", json={"to": long})
+    assert r.status_code == 422 and len(r.content) < 1000 and long[:100] not in r.text
+    r = s.http.post(f"{s.url}/api/lease/handover", json={"to": "a" * 100_000})
+    assert r.status_code == 413 and len(r.content) < 1000
