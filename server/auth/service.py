@@ -3,13 +3,10 @@ login tokens, the control lease and the audit log."""
 
 from __future__ import annotations
 
-import collections
-import contextlib
 import logging
 import secrets
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -17,9 +14,10 @@ from sqlalchemy import delete, select
 from sqlalchemy.exc import IntegrityError
 
 from core.errors import UserError
-from server.auth.audit import AuditLog
+from server.auth.audit import AuditLog, FailureAudit
 from server.auth.lease import CONTROL_ROLES, ControlLease, LeaseState
 from server.auth.models import AuthSecret, RevokedSession
+from server.auth.throttle import HashGate, Throttle
 from server.auth.tokens import SESSION_TTL_S, OneTimeTokens, SessionClaims, TokenSigner
 from server.auth.users import UserStore, check_role, check_username
 from server.db.engine import Database, open_database
@@ -43,10 +41,11 @@ ADDRESS_LOCK_S = 60.0
 #: Password checks (Argon2) run one at a time; at most this many logins wait for their
 #: turn, more are refused at once (429) without hashing.
 HASH_QUEUE = 4
+#: Of those places, how many one client address may hold (waiting or hashing); its
+#: further logins are refused at once and count as failures of that address.
+HASH_PER_ADDRESS = 1
 #: How long a login waits for its turn to hash before it is refused (429).
 HASH_WAIT_S = 5.0
-#: Throttle entries kept in memory (oldest forgotten first).
-THROTTLE_KEYS = 10_000
 
 
 def load_or_create_secret(db: Database, name: str = SIGNING_SECRET) -> bytes:
@@ -86,88 +85,6 @@ class LoginRefused(Exception):
         self.retry_after_s = retry_after_s
 
 
-class _Throttle:
-    """Failure counters for keys (an address, an address + username pair)."""
-
-    def __init__(
-        self, clock: Callable[[], float], *, failures: int, window_s: float, lock_s: float
-    ) -> None:
-        self._clock = clock
-        self.failures, self.window_s, self.lock_s = failures, window_s, lock_s
-        self._lock = threading.Lock()
-        self._fails: collections.OrderedDict[str, collections.deque[float]] = (
-            collections.OrderedDict()
-        )
-        self._locked_until: dict[str, float] = {}
-        self._reported: set[str] = set()
-
-    def wait_s(self, key: str) -> tuple[float, bool]:
-        """Seconds ``key`` must still wait, and whether this is the first refusal of the
-        current lock (only that one is audited: a flood must not flood the audit log)."""
-        with self._lock:
-            wait = max(0.0, self._locked_until.get(key, 0.0) - self._clock())
-            if wait <= 0:
-                self._locked_until.pop(key, None)
-                self._reported.discard(key)
-                return 0.0, False
-            first = key not in self._reported
-            self._reported.add(key)
-            return wait, first
-
-    def failed(self, key: str) -> None:
-        now = self._clock()
-        with self._lock:
-            q = self._fails.pop(key, None) or collections.deque()
-            self._fails[key] = q  # most recent last
-            q.append(now)
-            while q and q[0] < now - self.window_s:
-                q.popleft()
-            if len(q) >= self.failures:
-                self._locked_until[key] = now + self.lock_s
-                q.clear()
-            while len(self._fails) > THROTTLE_KEYS:
-                old, _ = self._fails.popitem(last=False)
-                if self._locked_until.get(old, 0.0) <= now:
-                    self._locked_until.pop(old, None)
-                    self._reported.discard(old)
-
-    def succeeded(self, key: str) -> None:
-        with self._lock:
-            self._fails.pop(key, None)
-            self._locked_until.pop(key, None)
-            self._reported.discard(key)
-
-
-class _HashGate:
-    """Lets one password check run at a time, with a bounded queue of waiters."""
-
-    def __init__(self, queue: int, wait_s: float) -> None:
-        self._run = threading.Lock()
-        self._count = threading.Lock()
-        self._waiting = 0
-        self.queue, self.wait_s = queue, wait_s
-
-    @contextlib.contextmanager
-    def turn(self) -> Iterator[bool]:
-        """Yields True when it is this caller's turn, False when refused (queue full or
-        waited too long)."""
-        with self._count:
-            if self._waiting >= self.queue:
-                yield False
-                return
-            self._waiting += 1
-        got = self._run.acquire(timeout=self.wait_s)
-        with self._count:
-            self._waiting -= 1
-        if not got:
-            yield False
-            return
-        try:
-            yield True
-        finally:
-            self._run.release()
-
-
 class Auth:
     """Authentication for a console on ``db`` (already migrated)."""
 
@@ -186,13 +103,15 @@ class Auth:
         self.lease = ControlLease(
             on_change=self._lease_changed, clock=clock, holder_valid=self._may_hold
         )
-        self._pair_throttle = _Throttle(
+        #: What refused logins write to the audit log (bounded).
+        self.failures = FailureAudit(self.audit, clock)
+        self._pair_throttle = Throttle(
             clock, failures=THROTTLE_FAILURES, window_s=THROTTLE_WINDOW_S, lock_s=THROTTLE_LOCK_S
         )
-        self._address_throttle = _Throttle(
+        self._address_throttle = Throttle(
             clock, failures=ADDRESS_FAILURES, window_s=THROTTLE_WINDOW_S, lock_s=ADDRESS_LOCK_S
         )
-        self._hash_gate = _HashGate(HASH_QUEUE, HASH_WAIT_S)
+        self._hash_gate = HashGate(HASH_QUEUE, HASH_WAIT_S, per_key=HASH_PER_ADDRESS)
         self._clock = clock
         self._load_revocations()
         #: How often open WebSockets re-check their session (logout, disabled account).
@@ -211,25 +130,36 @@ class Auth:
         token, claims = self.signer.issue(username)
         return token, Principal(username, role, claims.session_id, claims.expires_at)
 
-    def login(
-        self, username: str, password: str, *, client: str | None = None
-    ) -> tuple[str, Principal]:
-        """A session token for valid credentials; ``LoginRefused`` otherwise. Both
-        outcomes are audited."""
-        address = client or "-"
-        pair = f"{address} {username.lower()[:64]}"
-        for throttle, key in ((self._address_throttle, address), (self._pair_throttle, pair)):
+    def _check_throttles(
+        self, username: str, client: str | None, keys: list[tuple[Throttle, str]]
+    ) -> None:
+        """``LoginRefused`` (throttled) while any of ``keys`` is locked."""
+        for throttle, key in keys:
             wait, first = throttle.wait_s(key)
             if wait > 0:
                 if first:
-                    self.audit.write("login.throttled", username[:64] or None, client=client)
+                    self.failures.write("login.throttled", username[:64] or None, client=client)
                 raise LoginRefused(
                     f"too many failed logins; try again in {max(1.0, wait):.0f} s",
                     throttled=True,
                     retry_after_s=wait,
                 )
-        with self._hash_gate.turn() as mine:
+
+    def login(
+        self, username: str, password: str, *, client: str | None = None
+    ) -> tuple[str, Principal]:
+        """A session token for valid credentials; ``LoginRefused`` otherwise. Both
+        outcomes are audited (refusals within :class:`FailureAudit`'s bound)."""
+        address = client or "-"
+        pair = f"{address} {username.lower()[:64]}"
+        self._check_throttles(
+            username, client, [(self._address_throttle, address), (self._pair_throttle, pair)]
+        )
+        with self._hash_gate.turn(address) as mine:
             if not mine:
+                # Counted against the address: a flood from one address locks that
+                # address out after ADDRESS_FAILURES, and never the others.
+                self._address_throttle.failed(address)
                 raise LoginRefused(
                     "too many logins at once; try again in a moment",
                     throttled=True,
@@ -239,7 +169,7 @@ class Auth:
         if user is None:
             self._pair_throttle.failed(pair)
             self._address_throttle.failed(address)
-            self.audit.write("login.failure", username[:64] or None, client=client)
+            self.failures.write("login.failure", username[:64] or None, client=client)
             raise LoginRefused("wrong username or password")
         self._pair_throttle.succeeded(pair)
         token, p = self._session(user.username, user.role)
@@ -299,13 +229,16 @@ class Auth:
     def redeem_one_time(
         self, token: str, *, client: str | None = None
     ) -> tuple[str, Principal] | None:
+        """A session for a valid one-time token; None for an unknown, used or expired
+        one (a failed login of ``client``'s address); ``LoginRefused`` (throttled) while
+        that address is locked."""
+        address = client or "-"
+        self._check_throttles("", client, [(self._address_throttle, address)])
         username = self.one_time.consume(token)
-        if username is None:
-            self.audit.write("login.failure", None, client=client, method="one-time token")
-            return None
-        role = self.users.active_role(username)
-        if role is None:
-            self.audit.write("login.failure", username, client=client, method="one-time token")
+        role = None if username is None else self.users.active_role(username)
+        if username is None or role is None:
+            self._address_throttle.failed(address)
+            self.failures.write("login.failure", username, client=client, method="one-time token")
             return None
         session = self._session(username, role)
         self.audit.write("login.success", username, client=client, method="one-time token")

@@ -11,13 +11,19 @@ from starlette.responses import HTMLResponse, RedirectResponse, Response
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.auth.cookies import set_session_cookie
-from server.auth.service import Auth
+from server.auth.service import Auth, LoginRefused
 
 TOKEN_PARAM = "token"
 
 _INVALID = """<!doctype html><html><head><meta charset="utf-8"><title>Grasp Console</title>
 </head><body><h1>This login link is not valid</h1><p>It was used already, has expired or
 was mistyped. Restart <code>grasp demo</code> for a new link, or
+<a href="/login.html">log in</a> with a username and password.</p></body></html>"""
+
+
+_THROTTLED = """<!doctype html><html><head><meta charset="utf-8"><title>Grasp Console</title>
+</head><body><h1>Too many invalid login links</h1><p>This address opened too many
+invalid links. Wait {wait} s, then open a fresh link from <code>grasp demo</code>, or
 <a href="/login.html">log in</a> with a username and password.</p></body></html>"""
 
 
@@ -79,16 +85,23 @@ class OneTimeLogin:
             await self.app(scope, receive, send)
             return
         client = scope.get("client")
-        got = self.auth.redeem_one_time(tokens[0], client=client[0] if client else None)
         response: Response
-        if got is None:
-            response = HTMLResponse(_INVALID, status_code=401)
+        try:
+            got = self.auth.redeem_one_time(tokens[0], client=client[0] if client else None)
+        except LoginRefused as e:  # this address opened too many invalid links
+            wait = max(1, round(e.retry_after_s))
+            response = HTMLResponse(_THROTTLED.format(wait=wait), status_code=429)
+            response.headers["Retry-After"] = str(wait)
         else:
-            token, p = got
-            rest = urlencode([(k, v) for k, v in query if k != TOKEN_PARAM])
-            target = local_path(str(scope.get("path") or "/")) + (f"?{rest}" if rest else "")
-            response = RedirectResponse(target, status_code=303)
-            set_session_cookie(response, token, p.expires_at, https=scope.get("scheme") == "https")
+            if got is None:
+                response = HTMLResponse(_INVALID, status_code=401)
+            else:
+                token, p = got
+                rest = urlencode([(k, v) for k, v in query if k != TOKEN_PARAM])
+                path = local_path(str(scope.get("path") or "/"))
+                response = RedirectResponse(path + (f"?{rest}" if rest else ""), status_code=303)
+                https = scope.get("scheme") == "https"
+                set_session_cookie(response, token, p.expires_at, https=https)
         response.headers["Referrer-Policy"] = "no-referrer"
         response.headers["Cache-Control"] = "no-store"
         await response(scope, receive, send)

@@ -271,6 +271,21 @@ def test_one_time_token_logs_in_once(serve, tmp_path) -> None:  # type: ignore[n
     assert "token.issue" in acts and acts[-1] == "login.failure"
 
 
+def test_junk_login_links_are_throttled_and_write_little(serve) -> None:  # type: ignore[no-untyped-def]
+    from server.auth.service import ADDRESS_FAILURES
+
+    s = serve()
+    before = s.auth.audit.count()
+    with httpx.Client(base_url=s.url) as c:
+        codes = [c.get(f"/?token=junk{i}").status_code for i in range(ADDRESS_FAILURES + 5)]
+        last = c.get("/?token=junk")
+    assert codes == [401] * ADDRESS_FAILURES + [429] * 5
+    assert last.status_code == 429 and int(last.headers["retry-after"]) > 0
+    assert "Too many invalid login links" in last.text
+    acts = _actions(s)[-(s.auth.audit.count() - before) :]
+    assert acts == ["login.failure"] * ADDRESS_FAILURES + ["login.throttled"]  # once per lock
+
+
 @pytest.mark.parametrize("role", ["admin", "clinician", "operator"])
 def test_roles_that_may_change_settings(serve, role) -> None:  # type: ignore[no-untyped-def]
     user = next(name for name, (r, _) in ACCOUNTS.items() if r == role)

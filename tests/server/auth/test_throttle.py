@@ -4,13 +4,26 @@ one at a time, on a real account database."""
 from __future__ import annotations
 
 import threading
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from server.auth.service import ADDRESS_FAILURES, THROTTLE_FAILURES, Auth, LoginRefused
+from server.auth.audit import FAILURE_ROWS
+from server.auth.service import (
+    ADDRESS_FAILURES,
+    HASH_QUEUE,
+    HASH_WAIT_S,
+    THROTTLE_FAILURES,
+    Auth,
+    LoginRefused,
+)
 from tests.server.auth.helpers import ACCOUNTS, make_auth
+
+FLOOD = "198.51.100.66"
+ELSEWHERE = "192.0.2.44"
 
 
 @pytest.fixture
@@ -89,3 +102,83 @@ def test_password_checks_run_one_at_a_time(auth: Auth, monkeypatch: pytest.Monke
         t.join(30)
     assert not errors
     assert first_in.is_set() and most == 1
+
+
+def _attempt(auth: Auth, username: str, client: str) -> LoginRefused:
+    try:
+        auth.login(username, "wrong-password", client=client)
+    except LoginRefused as e:
+        return e
+    raise AssertionError("a wrong password logged in")
+
+
+@pytest.fixture
+def stuck_check(auth: Auth, monkeypatch: pytest.MonkeyPatch) -> Iterator[threading.Event]:
+    """Password checks of usernames ``flood*`` hang until the yielded event is set (one
+    Argon2 run that takes its time); everyone else's run normally."""
+    real = auth.users.authenticate
+    release = threading.Event()
+
+    def check(username: str, password: str) -> Any:
+        if username.startswith("flood"):
+            release.wait(30)
+            return None
+        return real(username, password)
+
+    monkeypatch.setattr(auth.users, "authenticate", check)
+    try:
+        yield release
+    finally:
+        release.set()
+
+
+def test_a_flood_from_one_address_leaves_room_for_another(
+    auth: Auth, stuck_check: threading.Event
+) -> None:
+    with ThreadPoolExecutor(HASH_QUEUE + 2) as pool:
+        hashing = pool.submit(_attempt, auth, "flood0", FLOOD)
+        # The flood's further logins are refused at once (they would otherwise fill the
+        # queue for HASH_WAIT_S and turn everyone else away).
+        for i in range(1, HASH_QUEUE + 2):
+            refused = pool.submit(_attempt, auth, f"flood{i}", FLOOD).result(HASH_WAIT_S / 2)
+            assert refused.throttled and "at once" in str(refused)
+        legit = pool.submit(auth.login, "op", ACCOUNTS["op"][1], client=ELSEWHERE)
+        stuck_check.set()
+        token, p = legit.result(30)
+        assert p.username == "op" and auth.principal(token) is not None
+        assert not hashing.result(30).throttled
+
+
+def test_logins_refused_for_capacity_count_against_their_address(
+    auth: Auth, stuck_check: threading.Event
+) -> None:
+    with ThreadPoolExecutor(2) as pool:
+        hashing = pool.submit(_attempt, auth, "flood0", FLOOD)
+        for i in range(ADDRESS_FAILURES):
+            refused = pool.submit(_attempt, auth, f"flood{i + 1}", FLOOD).result(HASH_WAIT_S / 2)
+            assert "at once" in str(refused)
+        locked = _attempt(auth, "flood-next", FLOOD)
+        assert locked.throttled and "too many failed logins" in str(locked)
+        assert locked.retry_after_s > 30
+        stuck_check.set()
+        hashing.result(30)
+    assert auth.login("op", ACCOUNTS["op"][1], client=ELSEWHERE)[1].username == "op"
+
+
+def test_junk_one_time_tokens_are_throttled_per_address(auth: Auth) -> None:
+    for _ in range(ADDRESS_FAILURES):
+        assert auth.redeem_one_time("junk", client=FLOOD) is None
+    with pytest.raises(LoginRefused) as e:
+        auth.redeem_one_time("junk", client=FLOOD)
+    assert e.value.throttled and e.value.retry_after_s > 0
+    link = auth.issue_one_time("op")
+    with pytest.raises(LoginRefused):  # not even a valid link from the locked address
+        auth.redeem_one_time(link, client=FLOOD)
+    assert auth.redeem_one_time(link, client=ELSEWHERE) is not None
+
+
+def test_refused_logins_from_many_addresses_write_a_bounded_number_of_rows(auth: Auth) -> None:
+    before = auth.audit.count()
+    for i in range(3 * FAILURE_ROWS):
+        assert auth.redeem_one_time("junk", client=f"10.9.{i // 250}.{i % 250}") is None
+    assert auth.audit.count() - before == FAILURE_ROWS
