@@ -7,7 +7,8 @@ own sockets (re-checked while open), a cookie from another Origin is refused, an
 share-link request of viser's client is disabled in :mod:`server.view3d.viser_view`.
 
 The upstream address comes from the backend's ``viser_upstream`` (``None``: no 3-D
-view, 404 / close 4404).
+view, 404 / close 4404), and the secret that viser's port asks of every WebSocket from
+its ``viser_secret`` (:mod:`server.view3d.private_port`): only this proxy can connect.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 
 from server.auth.deps import CurrentUser, SessionCheck, WsUser, same_origin
+from server.view3d.private_port import SECRET_HEADER
 
 log = logging.getLogger(__name__)
 router = APIRouter(include_in_schema=False)
@@ -35,6 +37,11 @@ WS_NO_VIEW = 4404
 def _upstream(conn: Request | WebSocket) -> str | None:
     got: str | None = getattr(conn.app.state.console, "viser_upstream", None)
     return got
+
+
+def _secret_header(conn: Request | WebSocket) -> dict[str, str]:
+    secret: str | None = getattr(conn.app.state.console, "viser_secret", None)
+    return {SECRET_HEADER: secret} if secret else {}
 
 
 @router.get("/viser/{path:path}")
@@ -51,7 +58,7 @@ async def viser_page(path: str, request: Request, user: CurrentUser) -> Response
         request.app.state.viser_http = client
     url = f"{upstream}/{path}"
     try:
-        r = await client.get(url, params=request.query_params)
+        r = await client.get(url, params=request.query_params, headers=_secret_header(request))
     except httpx.HTTPError as e:
         raise HTTPException(502, f"the 3-D view does not answer: {e}") from None
     headers = {k: r.headers[k] for k in _PASS_HEADERS if k in r.headers}
@@ -74,6 +81,7 @@ async def viser_socket(ws: WebSocket, user: WsUser) -> None:
         up = await connect(
             target,
             subprotocols=protocols or None,
+            additional_headers=_secret_header(ws),
             max_size=None,
             compression=None,
             open_timeout=10,

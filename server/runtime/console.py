@@ -144,6 +144,7 @@ class Console(Listeners):
         self.viser_url: str | None = None  # what clients load: VISER_PATH when running
         self.viser_port: int | None = None  # no separate port is exposed to clients
         self.viser_upstream: str | None = None  # viser's own address, loopback only
+        self.viser_secret: str | None = None  # what the proxy shows viser (private_port)
         self._views: list[Any] = []
 
     # -- loop thread -------------------------------------------------------------------
@@ -184,6 +185,7 @@ class Console(Listeners):
                 # Clients see the view only through the console's origin, behind its
                 # login (server/routes/viser_proxy.py); viser listens on loopback.
                 self.viser_upstream = upstream.rstrip("/")
+                self.viser_secret = getattr(v, "secret", None)
                 self.viser_url = VISER_PATH
         self.loop.start()
         if not self.loop.wait_started(timeout):

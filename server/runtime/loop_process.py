@@ -340,6 +340,7 @@ class LoopProcess(Listeners):
         self.viser_url: str | None = None
         self.viser_port: int | None = None
         self.viser_upstream: str | None = None
+        self.viser_secret: str | None = None  # what the proxy shows viser (private_port)
         self._views: list[Any] = []
         self._model_lock: asyncio.Lock | None = None
 
@@ -383,6 +384,7 @@ class LoopProcess(Listeners):
                 from server.runtime.console import VISER_PATH
 
                 self.viser_upstream = upstream.rstrip("/")
+                self.viser_secret = getattr(v, "secret", None)
                 self.viser_url = VISER_PATH
         log.info("control loop running in process %s", self._proc.pid)
 

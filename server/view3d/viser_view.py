@@ -2,8 +2,9 @@
 
 Built from the scene description in ``sim.scene`` (the same parts MuJoCo renders),
 served by Viser on a loopback port that only the console's web server talks to: clients
-load it at ``/viser/`` behind the login (``server/routes/viser_proxy.py``), and its
-share links are disabled (:func:`disable_share_links`). It is updated
+load it at ``/viser/`` behind the login (``server/routes/viser_proxy.py``), viser's
+WebSocket admits only that proxy (a per-start secret, :mod:`server.view3d.private_port`),
+and its share links are disabled (:func:`disable_share_links`). It is updated
 from the telemetry hub at a capped rate on its own thread, never from the control loop:
 
 * the forearm follows the simulated reach (``pose()``, e.g.
@@ -37,6 +38,7 @@ import numpy as np
 
 from core.errors import UserError
 from server.runtime.telemetry import Snapshot, TelemetryHub
+from server.view3d.private_port import new_secret, require_secret
 from sim.geometry import mat_to_quat
 from sim.meshes import part_mesh, rgb255, uv_sphere
 from sim.scene import CAMERA_FOVY_DEG
@@ -141,6 +143,9 @@ class ViserView:
         self.pose = pose
         self._factory = server_factory
         self.server: Any = None
+        #: Drawn at each start: only a client that sends it (the console's ``/viser/``
+        #: proxy) may connect to viser's port (:mod:`server.view3d.private_port`).
+        self.secret: str | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._slot_of_class: dict[int, int] = {}
@@ -299,6 +304,8 @@ class ViserView:
                 "pick another --viser-port or pass --no-viser"
             ) from None
         disable_share_links(self.server)
+        self.secret = new_secret()
+        require_secret(self.server, self.secret)
         self._build_scene()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="viser-view", daemon=True)
@@ -313,6 +320,7 @@ class ViserView:
         if self.server is not None:
             self.server.stop()
             self.server = None
+        self.secret = None
 
 
 def console_view(

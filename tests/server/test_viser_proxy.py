@@ -95,3 +95,11 @@ def test_foreign_origin_is_refused(served: Any) -> None:
 def test_share_links_are_disabled(served: Any) -> None:
     assert served.view.server.request_share_url() is None
     assert served.view.server._share_tunnel is None
+
+
+def test_viser_port_refuses_direct_clients_and_serves_the_proxy(served: Any) -> None:
+    direct = served.console.viser_upstream.replace("http://", "ws://") + "/"
+    evil = {"Origin": "http://evil.example"}
+    assert asyncio.run(_close_code(direct, additional_headers=evil)) == 4403
+    same = {"Origin": f"http://{served.host}", "Cookie": f"{COOKIE}={served.token}"}
+    assert asyncio.run(_first_message(f"{served.ws}/viser", additional_headers=same))
