@@ -18,6 +18,7 @@ from pathlib import Path
 
 import uvicorn
 from fastapi import FastAPI, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse
@@ -86,6 +87,22 @@ def _install_api_docs(app: FastAPI) -> None:
         return get_swagger_ui_html(openapi_url="/openapi.json", title=f"{app.title} API")
 
 
+#: How often the app checks whether the control lease's holder has left.
+LEASE_CHECK_S = 1.0
+
+
+async def _release_absent_leases(auth: Auth) -> None:
+    """Release the lease of a holder without a control connection (the lease also checks
+    whenever it is read; this makes the release, its audit entry and the release-all
+    happen on time when nobody is looking)."""
+    while True:
+        await asyncio.sleep(LEASE_CHECK_S)
+        try:
+            await run_in_threadpool(auth.lease.release_absent)  # audited: a DB write
+        except Exception:
+            log.exception("checking the control lease for an absent holder failed")
+
+
 def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = None) -> FastAPI:
     """The console's FastAPI app. Serves ``web_dist`` at ``/`` when it holds a build.
 
@@ -106,9 +123,13 @@ def create_app(backend: ConsoleBackend, *, auth: Auth, web_dist: Path | None = N
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         backend.hub.attach(asyncio.get_running_loop())
+        expiry = asyncio.create_task(_release_absent_leases(auth))
         try:
             yield
         finally:
+            expiry.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await expiry
             backend.hub.detach()
             viser_http = getattr(app.state, "viser_http", None)
             if viser_http is not None:

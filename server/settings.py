@@ -166,6 +166,13 @@ class ConsoleConfig(BaseSettings):
         le=100_000,
         description="open connections from one address (trusted proxies excepted)",
     )
+    lease_absent_release_s: float = Field(
+        30.0,
+        ge=0.0,
+        le=86_400.0,
+        description="release the control lease when its holder has had no control "
+        "connection this long (0: never)",
+    )
     recordings_dir: Path = Field(
         DEFAULT_RECORDINGS, description="MCAP recordings: every study session, free runs"
     )

@@ -12,15 +12,28 @@ Flow (docs/security.md):
 Only users whose role may control (:data:`CONTROL_ROLES`) can hold it. Every change is
 reported to ``on_change(action, by, state)`` (the audit log and the loop's
 release-all), outside the lock.
+
+A holder who left: ``/ws/control`` reports each control connection of a user
+(``connected`` / ``disconnected``). When the holder has had none for
+``absent_release_s`` (since the last one closed, or since the grant if there was none),
+the lease is released as by the holder (``lease.expire``; a pending requester gets it)
+and :attr:`LeaseState.note` says so for :data:`NOTE_S`, or until an explicit change (a
+user opening a control connection and taking the free lease keeps it, so they see why
+it was free). The check runs whenever the lease is read or changed, and on
+:meth:`release_absent` (the app calls it every second).
 """
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+#: How long :attr:`LeaseState.note` is shown after the lease was released by itself
+#: (an explicit change clears it sooner; opening a control connection does not).
+NOTE_S = 120.0
 #: Roles that may hold the control lease; observers never do.
 CONTROL_ROLES: frozenset[str] = frozenset({"admin", "clinician", "operator"})
 
@@ -38,6 +51,8 @@ class LeaseState:
     holder: str | None
     since: float | None
     pending: str | None
+    #: Why the lease changed by itself (its holder left), until the next change.
+    note: str | None = None
 
 
 OnChange = Callable[[str, str, LeaseState], None]
@@ -52,8 +67,17 @@ class ControlLease:
         on_change: OnChange | None = None,
         clock: Callable[[], float] = time.time,
         holder_valid: Callable[[str], bool] | None = None,
+        absent_release_s: float | None = None,
     ) -> None:
         self._lock = threading.Lock()
+        #: Seconds a holder may have no control connection before the lease is
+        #: released (None or 0: never).
+        self.absent_release_s = absent_release_s or None
+        self._connections: collections.Counter[str] = collections.Counter()
+        #: Since when the holder has had no control connection (None: it has one).
+        self._alone_since: float | None = None
+        self._note: str | None = None
+        self._note_until = 0.0
         #: Whether a user may still hold the lease (enabled, a control role); checked
         #: before the lease is read or changed, so an account disabled elsewhere (another
         #: process) loses the lease instead of blocking everyone.
@@ -68,7 +92,58 @@ class ControlLease:
         self._listeners.append(fn)
 
     def _state(self) -> LeaseState:
-        return LeaseState(self._holder, self._since, self._pending)
+        note = self._note if self._note is not None and self._clock() < self._note_until else None
+        return LeaseState(self._holder, self._since, self._pending, note)
+
+    def _set_holder(self, username: str | None) -> None:
+        """Under the lock: ``username`` holds it from now (None: free)."""
+        self._holder = username
+        self._since = self._clock() if username is not None else None
+        present = username is None or self._connections[username] > 0
+        self._alone_since = None if present else self._since
+
+    # -- control connections -----------------------------------------------------------
+    def connected(self, username: str) -> None:
+        """A control connection of ``username`` opened."""
+        with self._lock:
+            self._connections[username] += 1
+            if username == self._holder:
+                self._alone_since = None
+
+    def disconnected(self, username: str) -> None:
+        """A control connection of ``username`` closed."""
+        with self._lock:
+            self._connections[username] -= 1
+            if self._connections[username] <= 0:
+                del self._connections[username]
+                if username == self._holder:
+                    self._alone_since = self._clock()
+
+    def release_absent(self) -> LeaseState | None:
+        """Release the lease when its holder has had no control connection for
+        ``absent_release_s``; the new state then, else None."""
+        if self.absent_release_s is None:
+            return None
+        with self._lock:
+            gone = self._holder
+            since = self._alone_since
+            now = self._clock()
+            if gone is None or since is None or now - since < self.absent_release_s:
+                return None
+            nxt, self._pending = self._pending, None
+            self._set_holder(nxt)
+            self._note = (
+                f"{gone}'s control lease was released: no control connection for "
+                f"{now - since:.0f} s" + (f"; {nxt} has it now" if nxt else "")
+            )
+            self._note_until = now + NOTE_S
+            state = self._state()
+        self._notify("lease.expire", gone, state)
+        return state
+
+    def _refresh(self) -> None:
+        self._drop_invalid()
+        self.release_absent()
 
     def _drop_invalid(self) -> None:
         if self._holder_valid is None:
@@ -81,7 +156,7 @@ class ControlLease:
 
     @property
     def state(self) -> LeaseState:
-        self._drop_invalid()
+        self._refresh()
         with self._lock:
             return self._state()
 
@@ -101,15 +176,18 @@ class ControlLease:
     def request(self, username: str, role: str) -> LeaseState:
         """Take a free lease, or queue as the pending requester."""
         self._check_role(username, role)
-        self._drop_invalid()
+        self._refresh()
         with self._lock:
             if self._holder == username:
                 return self._state()
             if self._holder is None:
-                self._holder, self._since, self._pending = username, self._clock(), None
+                self._set_holder(username)
+                self._pending = None
+                self._note = None
                 action = "lease.grant"
             else:
                 self._pending = username
+                self._note = None
                 action = "lease.request"
             state = self._state()
         self._notify(action, username, state)
@@ -119,11 +197,11 @@ class ControlLease:
         """Take the lease only when nobody holds it; True when ``username`` holds it."""
         if role not in CONTROL_ROLES:
             return False
-        self._drop_invalid()
+        self._refresh()
         with self._lock:
             if self._holder is not None:
                 return self._holder == username
-            self._holder, self._since = username, self._clock()
+            self._set_holder(username)
             if self._pending == username:
                 self._pending = None
             state = self._state()
@@ -132,26 +210,28 @@ class ControlLease:
 
     def release(self, username: str, role: str) -> LeaseState:
         """The holder (or an admin) releases; a pending requester gets it."""
-        self._drop_invalid()
+        self._refresh()
         with self._lock:
             if self._holder is None:
                 if self._pending == username:  # withdraw a request
                     self._pending = None
+                    self._note = None
                     state = self._state()
                 else:
                     raise LeaseError("nobody holds the control lease")
                 action = "lease.withdraw"
             elif self._pending == username and self._holder != username:
                 self._pending = None
+                self._note = None
                 state = self._state()
                 action = "lease.withdraw"
             elif self._holder != username and role != "admin":
                 raise LeaseError(f"{self._holder} holds the control lease, not you", 403)
             else:
                 nxt = self._pending
-                self._holder = nxt
-                self._since = self._clock() if nxt else None
+                self._set_holder(nxt)
                 self._pending = None
+                self._note = None
                 state = self._state()
                 action = "lease.release"
         self._notify(action, username, state)
@@ -160,7 +240,7 @@ class ControlLease:
     def handover(self, username: str, role: str, to: str | None, to_role: str | None) -> LeaseState:
         """Hand the lease from its holder to ``to`` (default: the pending requester).
         ``to_role`` is the recipient's role (None: no such enabled user)."""
-        self._drop_invalid()
+        self._refresh()
         with self._lock:
             if self._holder != username and role != "admin":
                 who = self._holder or "nobody"
@@ -172,7 +252,8 @@ class ControlLease:
                 raise LeaseError(f"no enabled user {target!r}", 404)
             if to_role not in CONTROL_ROLES:
                 raise LeaseError(f"{target} is an {to_role} and may not control the arm", 403)
-            self._holder, self._since = target, self._clock()
+            self._set_holder(target)
+            self._note = None
             if self._pending == target:
                 self._pending = None
             state = self._state()
@@ -186,7 +267,8 @@ class ControlLease:
             if self._pending == username:
                 self._pending, changed = None, True
             if self._holder == username:
-                self._holder, self._since, changed = None, None, True
+                self._set_holder(None)
+                self._note, changed = None, True
             state = self._state()
         if changed:
             self._notify("lease.revoke", username, state)

@@ -46,6 +46,9 @@ HASH_QUEUE = 4
 HASH_PER_ADDRESS = 1
 #: How long a login waits for its turn to hash before it is refused (429).
 HASH_WAIT_S = 5.0
+#: Seconds the control lease's holder may have no control connection (closed the page,
+#: lost the network) before the lease is released (config ``lease_absent_release_s``).
+LEASE_ABSENT_RELEASE_S = 30.0
 
 
 def load_or_create_secret(db: Database, name: str = SIGNING_SECRET) -> bytes:
@@ -94,6 +97,7 @@ class Auth:
         *,
         session_ttl_s: float = SESSION_TTL_S,
         clock: Callable[[], float] = time.time,
+        lease_absent_release_s: float = LEASE_ABSENT_RELEASE_S,
     ) -> None:
         self.db = db
         self.users = UserStore(db)
@@ -101,7 +105,10 @@ class Auth:
         self.signer = TokenSigner(load_or_create_secret(db), ttl_s=session_ttl_s, clock=clock)
         self.one_time = OneTimeTokens(clock=clock)
         self.lease = ControlLease(
-            on_change=self._lease_changed, clock=clock, holder_valid=self._may_hold
+            on_change=self._lease_changed,
+            clock=clock,
+            holder_valid=self._may_hold,
+            absent_release_s=lease_absent_release_s,
         )
         #: What refused logins write to the audit log (bounded).
         self.failures = FailureAudit(self.audit, clock)
@@ -118,9 +125,9 @@ class Auth:
         self.session_recheck_s = 5.0
 
     @classmethod
-    def open(cls, url: str) -> Auth:
+    def open(cls, url: str, *, lease_absent_release_s: float = LEASE_ABSENT_RELEASE_S) -> Auth:
         """Open (and migrate) the database at ``url``."""
-        return cls(open_database(url))
+        return cls(open_database(url), lease_absent_release_s=lease_absent_release_s)
 
     def close(self) -> None:
         self.db.close()
@@ -271,7 +278,8 @@ class Auth:
 
     # -- lease -------------------------------------------------------------------------
     def _lease_changed(self, action: str, by: str, state: LeaseState) -> None:
-        self.audit.write(action, by, holder=state.holder, pending=state.pending)
+        note = {"note": state.note} if state.note else {}
+        self.audit.write(action, by, holder=state.holder, pending=state.pending, **note)
 
 
 def open_auth(config: ConsoleConfig) -> Auth:
@@ -281,4 +289,4 @@ def open_auth(config: ConsoleConfig) -> Auth:
 
     if config.database_url == DEFAULT_DATABASE_URL:
         DEFAULT_DATABASE.parent.mkdir(parents=True, exist_ok=True)
-    return Auth.open(config.database_url)
+    return Auth.open(config.database_url, lease_absent_release_s=config.lease_absent_release_s)

@@ -52,6 +52,9 @@ class Lease(BaseModel):
     since: float | None = Field(description="when the holder got it, unix seconds")
     pending: str | None = Field(description="who has asked for it")
     you_hold: bool
+    note: str | None = Field(
+        None, description="why the lease changed by itself (its holder left), until it changes"
+    )
 
 
 class HandoverRequest(BaseModel):
@@ -143,6 +146,7 @@ def _lease(state: LeaseState, user: Principal) -> Lease:
         since=state.since,
         pending=state.pending,
         you_hold=state.holder == user.username,
+        note=state.note,
     )
 
 

@@ -1,7 +1,9 @@
 """``/ws/control``: operator input (keys, heartbeat, demo reaches), one ack per message.
 
 Only users who may control (not observers: closed with 4403) connect; only the holder of
-the control lease has messages forwarded. Connecting takes the lease when it is free.
+the control lease has messages forwarded. Connecting takes the lease when it is free;
+the lease counts each user's open connections (a holder with none for
+``lease_absent_release_s`` loses it).
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from fastapi.concurrency import run_in_threadpool
 from pydantic import ValidationError
 
 from server.auth.deps import AuthDep, SessionCheck, WsController
-from server.auth.service import Auth
+from server.auth.service import Auth, Principal
 from server.backend import ConsoleBackend
 from server.routes.deps import ConsoleDep
 from server.wire.protocol import (
@@ -39,6 +41,15 @@ def _first_error(e: ValidationError) -> str:
 @router.websocket("/ws/control")
 async def control_ws(ws: WebSocket, console: ConsoleDep, user: WsController, auth: AuthDep) -> None:
     await ws.accept()
+    # The lease is released when its holder has no control connection for a while.
+    auth.lease.connected(user.username)
+    try:
+        await _serve(ws, console, user, auth)
+    finally:
+        auth.lease.disconnected(user.username)
+
+
+async def _serve(ws: WebSocket, console: ConsoleBackend, user: Principal, auth: Auth) -> None:
     # A lease change is audited (a committed write): on the thread pool.
     await run_in_threadpool(auth.lease.acquire_if_free, user.username, user.role)
     session = SessionCheck(ws, user)

@@ -435,3 +435,19 @@ def test_a_lease_refusal_is_shown_in_plain_words(
         'op has control of the arm: use "Request control"', timeout=TIMEOUT_MS
     )
     assert "/api/" not in status.inner_text()
+
+
+def test_the_page_says_when_an_absent_holders_lease_was_released(
+    page: Any, base_url: str, served: Served
+) -> None:
+    from playwright.sync_api import expect
+
+    # op2 took the lease without a control connection, then left; its time is up.
+    served.auth.lease.absent_release_s = 1e-6
+    served.auth.lease.request("op2", "operator")
+    open_console(page, base_url)  # "op" opens the console and takes the free lease
+    expect(tid(page, "lease-holder")).to_have_text("op (you)", timeout=TIMEOUT_MS)
+    note = tid(page, "lease-note")
+    expect(note).to_be_visible(timeout=TIMEOUT_MS)
+    expect(note).to_contain_text("op2's control lease was released: no control connection")
+    assert served.auth.audit.entries(limit=5, action="lease.expire")[0].username == "op2"

@@ -41,14 +41,15 @@ def _template() -> Path:
     return path
 
 
-def make_auth(folder: Path) -> Auth:
+def make_auth(folder: Path, **kw: Any) -> Auth:
     """An :class:`Auth` on ``folder/console.db``: a fresh copy of the template database
-    the first time, the same database (same signing secret) after that."""
+    the first time, the same database (same signing secret) after that. ``kw`` go to
+    :class:`Auth` (e.g. an injected ``clock``)."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "console.db"
     if not path.exists():
         shutil.copyfile(_template(), path)
-    return Auth.open(sqlite_url(path))
+    return Auth(open_database(sqlite_url(path)), **kw)
 
 
 def browser_login(page: Any, url: str, token: str) -> None:

@@ -121,6 +121,7 @@ def test_only_the_lease_holder_controls_and_handover_moves_it(serve) -> None:  #
                 "since": r.json()["since"],
                 "pending": "op2",
                 "you_hold": False,
+                "note": None,
             }
             # op2 cannot hand it to itself; the holder hands it over.
             assert (
@@ -369,3 +370,53 @@ def test_login_link_and_password_login_set_the_same_cookie(serve, tmp_path) -> N
     assert _cookie_attributes(by_link) == want
     assert _cookie_attributes(cleared) == want
     assert by_link.startswith(f"{COOKIE}=") and cleared.startswith(f"{COOKIE}=")
+
+
+def test_a_lease_whose_holder_left_is_released_audited_and_explained(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import threading
+    import time
+
+    from server.app import ServerThread, create_app
+    from tests.server.auth.helpers import make_auth
+    from tests.server.conftest import make_console
+
+    now = [time.time()]
+    auth = make_auth(tmp_path / "db", clock=lambda: now[0])
+    console, _ = make_console()
+    server = ServerThread(create_app(console, auth=auth), host="127.0.0.1", port=0)
+    console.start()
+    server.start()
+    ws = server.url.replace("http://", "ws://")
+    left = threading.Event()
+    seen = auth.lease.disconnected
+
+    def disconnected(username: str) -> None:
+        seen(username)
+        left.set()
+
+    auth.lease.disconnected = disconnected  # type: ignore[method-assign]
+    try:
+        op = login_token(auth, "op")
+
+        async def open_and_close() -> None:
+            async with connect(f"{ws}/ws/control?access_token={op}") as ctl:
+                ack = await _send(ctl, {"type": "heartbeat"})
+                assert ack.ok  # the connection took the free lease
+
+        asyncio.run(open_and_close())  # the holder closed the tab
+        assert left.wait(10)  # and the server saw it go
+        clin = bearer(login_token(auth, "clin"))
+        assert httpx.get(f"{server.url}/api/lease", headers=clin).json()["holder"] == "op"
+        now[0] += 30.0
+        got = httpx.get(f"{server.url}/api/lease", headers=clin).json()
+        assert got["holder"] is None
+        assert got["note"] == "op's control lease was released: no control connection for 30 s"
+        entry = auth.audit.entries(limit=1, action="lease.expire")[0]
+        assert entry.username == "op" and entry.detail is not None
+        assert entry.detail["holder"] is None and "no control connection" in entry.detail["note"]
+        taken = httpx.post(f"{server.url}/api/lease/request", headers=clin).json()
+        assert taken["holder"] == "clin" and taken["note"] is None
+    finally:
+        server.stop()
+        console.stop()
+        auth.close()

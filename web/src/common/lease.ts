@@ -1,5 +1,6 @@
-// The control lease widget on the console: who holds control, a pending request,
-// and the request / release / hand-over buttons (docs/security.md).
+// The control lease widget on the console: who holds control, a pending request, why
+// it changed by itself (its holder left), and the request / release / hand-over
+// buttons (docs/security.md).
 
 import { byTestId, setData, setText } from "../dom";
 import { canControl } from "./auth";
@@ -10,6 +11,8 @@ export class LeaseWidget {
   private readonly root = byTestId("lease");
   private readonly holder = byTestId("lease-holder");
   private readonly pending = byTestId("lease-pending");
+  /** Why the lease changed by itself (its holder left), until it changes again. */
+  private readonly note = byTestId("lease-note");
   private readonly request = byTestId<HTMLButtonElement>("lease-request");
   private readonly release = byTestId<HTMLButtonElement>("lease-release");
   private readonly handover = byTestId<HTMLButtonElement>("lease-handover");
@@ -59,6 +62,8 @@ export class LeaseWidget {
     setData(this.root, "holder", s.holder ?? "");
     setText(this.holder, s.holder === null ? "nobody" : mine ? `${s.holder} (you)` : s.holder);
     setText(this.pending, s.pending === null ? "" : `${s.pending} asks for control`);
+    setText(this.note, s.note ?? "");
+    this.note.hidden = !s.note;
     const may = canControl(this.me);
     const admin = this.me.role === "admin";
     this.request.hidden = !may || mine || s.pending === this.me.username;

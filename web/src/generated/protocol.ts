@@ -478,6 +478,8 @@ export interface Lease {
   /** who has asked for it */
   pending: string | null;
   you_hold: boolean;
+  /** why the lease changed by itself (its holder left), until it changes; default null */
+  note?: string | null;
 }
 
 export interface HandoverRequest {
