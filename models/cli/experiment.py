@@ -100,6 +100,24 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.set_defaults(func=_run)
 
+    c = subparsers.add_parser(
+        "compare",
+        help="where two runs of an experiment part: frames, features or training",
+        formatter_class=HelpFormatter,
+        description=(
+            "Compare two runs of the same experiment (e.g. the same command on two machines)\n"
+            "stage by stage: the dataset's frames, the backbone features, then every number\n"
+            "of metrics.json and the claims' verdicts (docs/evaluation.md, Reproducibility).\n\n"
+            "examples:\n"
+            "  grasp compare runs/quick/seed-0 docs/results/quick/seed-0\n"
+            "  grasp compare a/metrics.json b/metrics.json --json\n"
+        ),
+    )
+    c.add_argument("a", type=Path, help="a run folder or its metrics.json")
+    c.add_argument("b", type=Path, help="the other run folder or metrics.json")
+    c.add_argument("--json", action="store_true", help="print JSON")
+    c.set_defaults(func=_compare)
+
 
 def _run(args: argparse.Namespace) -> int:
     from models.experiment.executor import make_executor
@@ -224,4 +242,23 @@ def _run_sweep(args: argparse.Namespace, out: Path, command: str) -> int:
         summary = json.loads((out / cell["metrics"]).read_text())
         _print_summary(summary, indent="  ")
     print(f"sweep: {out / 'sweep.json'}")
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    import json
+
+    from models.experiment.reproducibility import compare_runs, format_comparison
+
+    docs = []
+    for given in (args.a, args.b):
+        path = Path(given) / "metrics.json" if Path(given).is_dir() else Path(given)
+        try:
+            docs.append(json.loads(path.read_text()))
+        except FileNotFoundError:
+            raise UserError(f"{given}: no metrics.json there (a run folder or the file)") from None
+        except json.JSONDecodeError as e:
+            raise UserError(f"{path} is not valid JSON: {e}") from None
+    result = compare_runs(docs[0], docs[1])
+    print(json.dumps(result, indent=2) if args.json else format_comparison(result))
     return 0

@@ -311,6 +311,7 @@ def finish_experiment(
     the units keep beside their outputs (:func:`_stage_seconds`).
     """
     from models.experiment.report import write_report
+    from models.experiment.reproducibility import run_digests
     from sim import scene
     from sim.dataset import load_split
 
@@ -345,6 +346,7 @@ def finish_experiment(
         "backbone": plan.backbone_label,
         "backbone_id": plan.backbone.id,
         "T": plan.preset.T,
+        "digests": run_digests(plan.data_root, plan.backbone.id),
     }
     if calibrator != "calnet":
         run_info["calibrator"] = calibrator

@@ -318,6 +318,13 @@ def test_seeds_merge_and_the_same_seed_gives_the_same_metrics(tmp_path: Path) ->
     assert main(argv) == 0
     a = json.loads((multi / "seed-0" / "metrics.json").read_text())
     b = json.loads((one / "metrics.json").read_text())
+    # The documented property (docs/evaluation.md, Reproducibility): on one machine the
+    # same command gives the same frames, features and numbers, stage by stage.
+    from models.experiment.reproducibility import compare_runs
+
+    same = compare_runs(a, b)
+    assert same["digests_known"] and same["parted_at"] is None, same
+    assert {"clean", "train"} <= set(a["run"]["digests"]["features"])
     for doc in (a, b):
         doc.pop("run")
         doc.pop("figures")
