@@ -399,8 +399,12 @@ def summarize_results(
     severities (``none``: the clean frames); ``harsh`` the same over severities 4–5 where
     they were run; ``by_severity`` per corruption and severity (mean over the sets)."""
     out: dict[str, Any] = {"frames": frames, "severities": list(severities)}
+    from models.catalog import HEAD_KINDS, display_name
+
+    known = [display_name(k) for k in HEAD_KINDS]  # BMLP before BGRU, whatever the file says
     models: dict[str, Any] = {}
-    for model, per_set in results.items():
+    for model in sorted(results, key=lambda m: (known.index(m) if m in known else len(known), m)):
+        per_set = results[model]
         rows: dict[str, Any] = {}
         found = {c for s in per_set.values() for c in s}
         order = [CLEAN, *(corruptions or ()), *sorted(found)]

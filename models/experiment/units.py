@@ -124,7 +124,7 @@ EXPERIMENT_PRESETS: dict[str, ExperimentPreset] = {
 #: for the tiny preset).
 ROBUSTNESS_SIZES: dict[str, dict[str, Any]] = {
     "tiny": {"severities": (5,), "trials": 1, "tail_frames": 4, "threads": 1},
-    "quick": {"severities": (5,), "trials": 1, "tail_frames": 8, "threads": 1},
+    "quick": {"severities": (5,), "trials": 1, "tail_frames": 4, "threads": 1},
     "paper": {"severities": (1, 2, 3, 4, 5), "trials": 16, "tail_frames": None, "threads": None},
 }
 

@@ -90,6 +90,9 @@ def test_summary_averages_sets_and_severities() -> None:
     assert rows["jpeg"]["by_severity"]["5"]["accuracy"] == pytest.approx(0.4)
     assert rows["jpeg"]["n"] == 40
     assert summarize(_doc(), "all")["models"]["BMLP"]["jpeg"]["accuracy"] == pytest.approx(0.3)
+    both = _doc()
+    both["results"] = {"BGRU": both["results"]["BMLP"], **both["results"]}  # as sorted JSON
+    assert list(summarize(both)["models"]) == ["BMLP", "BGRU"]
     text = format_table(s)
     assert "jpeg" in text and "0.600" in text
     # JSON's missing numbers (NaN written as null) are left out of the means
