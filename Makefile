@@ -61,8 +61,11 @@ lint: venv
 typecheck: venv
 	$(BIN)/mypy
 
+# The suite on every core: each test file runs whole on one worker (its module fixtures
+# are built once); tests that must not share a core with others live in one file.
+PYTEST_JOBS ?= auto
 pytest: setup
-	$(BIN)/pytest
+	$(BIN)/pytest -n $(PYTEST_JOBS) --dist loadfile
 
 test: setup lint typecheck pytest
 

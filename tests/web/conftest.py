@@ -56,8 +56,12 @@ def _require_chromium() -> None:
         pytest.skip(f"{CHROMIUM} is missing: install Debian's chromium package (make setup does)")
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[object]:
+    """One headless Chromium for the browser tests. Package scope, not session: Playwright's
+    sync API keeps an event loop running in the main thread while it is open, and a test
+    outside tests/web that calls ``asyncio.run`` after it (as under pytest-xdist, whose
+    workers interleave packages) would fail."""
     _require_chromium()
     from playwright.sync_api import sync_playwright
 
