@@ -60,8 +60,12 @@ async def camera_mjpeg(
 
 @router.get("/api/camera.jpg", responses={200: {"content": {"image/jpeg": {}}}})
 async def camera_snapshot(console: ConsoleDep, user: CurrentUser) -> Response:
-    """The newest camera frame as one JPEG; 503 while there is none."""
+    """The newest camera frame as one JPEG; 503 while there is none or the control loop
+    is down (the last frame is not live)."""
     got = await console.hub.latest_jpeg()
+    down = console.hub.down
+    if down is not None:
+        raise HTTPException(status_code=503, detail=f"no live camera frame: {down}")
     if got is None:
         raise HTTPException(status_code=503, detail="no camera frame yet")
     return Response(content=got[1], media_type="image/jpeg")

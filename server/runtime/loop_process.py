@@ -25,8 +25,18 @@ Design:
   requests itself so that every control message is acknowledged at once, and forwards
   the rest over the pipe.
 
-If the loop process dies, health reports ``degraded`` with the fault; the servo keeps
-its last command (the hardware holds position) and no more commands are sent.
+If the loop process dies (a crash, ``kill -9``), the reader sees its pipe close at once
+(end of file, no polling) and every stream says so: health turns ``degraded`` with the
+reason and a loop rate of 0, telemetry clients get an ``error`` message, the camera
+endpoints send no stale frame, control messages are refused with the reason, and the
+backend's ``loop_listeners`` hear ``down`` (the study recorder notes the gap in the
+running session and its recording). The web process cannot drive the servos (the loop
+process owns them): a Maestro with its serial timeout set sends them home by itself
+(docs/hardware.md). A supervisor thread then starts a new loop process, after 0.5 s and
+doubling up to 10 s while it keeps dying soon after a start; the new one gets the
+settings in force, comes up in an emergency stop (no key held, no reach, wrist held)
+until someone re-arms, and the listeners hear ``up`` with the length of the gap. The
+lease and a running study session live in the web process and carry over.
 
 This module imports no HTTP code: it is control-side code that the web side calls.
 """
@@ -56,6 +66,7 @@ from server.wire.protocol import (
     PROTOCOL_VERSION,
     AnyControl,
     ControlAck,
+    EmergencyStop,
     Health,
     HelloMessage,
     Key,
@@ -289,6 +300,11 @@ class LoopProcess(Listeners):
     STOP_WAIT_S = 15.0
     TERM_WAIT_S = 5.0
     KILL_WAIT_S = 30.0
+    #: restarts: the first wait, the longest, and how long a loop must have run for the
+    #: next crash to start the backoff afresh
+    RESTART_FIRST_S = 0.5
+    RESTART_MAX_S = 10.0
+    RESTART_RESET_S = 30.0
 
     def __init__(
         self,
@@ -296,23 +312,17 @@ class LoopProcess(Listeners):
         *,
         require_model: bool = True,
         child_main: Callable[..., None] | None = None,
+        restart: bool = True,
     ) -> None:
         """``child_main`` is what the child process runs (default: the control loop; tests
-        give a module-level function that fails)."""
+        give a module-level function that fails). ``restart``: start a new loop process
+        when the running one dies."""
         self.config = config
         self._require_model = require_model
         self._ctx = mp.get_context("spawn")
-        self._conn, child = self._ctx.Pipe(duplex=True)
-        # Operator input on its own pipe, read by the loop thread itself at each tick.
-        child_inputs, self._inputs = self._ctx.Pipe(duplex=False)
-        self._proc = self._ctx.Process(
-            target=_loop_main if child_main is None else child_main,
-            args=(config, require_model, child, child_inputs),
-            name="grasp-control-loop",
-            daemon=True,
-        )
-        self._child_conn = child
-        self._child_inputs = child_inputs
+        self._child_main = _loop_main if child_main is None else child_main
+        self._restart = restart
+        self._spawn()
         self._inputs_lock = threading.Lock()
         self._send_lock = threading.Lock()
         self._lock = threading.Lock()
@@ -343,6 +353,31 @@ class LoopProcess(Listeners):
         self.viser_secret: str | None = None  # what the proxy shows viser (private_port)
         self._views: list[Any] = []
         self._model_lock: asyncio.Lock | None = None
+        #: called with ("down", {"reason"}) when the loop process dies and ("up",
+        #: {"reason", "gap_s", "restarts"}) when a new one runs (any thread; must not block)
+        self.loop_listeners: list[Callable[[str, dict[str, Any]], None]] = []
+        self.restarts = 0
+        self._down_since: float | None = None
+        self._proc_started = 0.0
+        self._next_delay = self.RESTART_FIRST_S
+        self._restart_note: str | None = None  # why the running loop is a restarted one
+        self._halt = threading.Event()  # set by stop(): no more restarts
+        self._supervisor: threading.Thread | None = None
+
+    def _spawn(self) -> None:
+        """A new (not yet started) loop process and its pipes."""
+        self._conn, child = self._ctx.Pipe(duplex=True)
+        # Operator input on its own pipe, read by the loop thread itself at each tick.
+        child_inputs, self._inputs = self._ctx.Pipe(duplex=False)
+        self._proc = self._ctx.Process(
+            target=self._child_main,
+            args=(self.config, self._require_model, child, child_inputs),
+            name="grasp-control-loop",
+            daemon=True,
+        )
+        self._child_conn = child
+        self._child_inputs = child_inputs
+        self._reaped_elsewhere = False
 
     # -- lifecycle -----------------------------------------------------------------------
     def add_view(self, view: Any) -> None:
@@ -353,7 +388,28 @@ class LoopProcess(Listeners):
         return self._pose
 
     def start(self, timeout: float = START_TIMEOUT_S) -> None:
+        info = self._launch(timeout)
+        self.class_names = tuple(info["class_names"])
+        self.targets = [TargetInfo.model_validate(t) for t in info["targets"]]
+        self._settings = Settings.model_validate(info["settings"])
+        self._demo = bool(info["demo"])
+        self.model = info["model"]
+        self._start_reader()
+        for v in self._views:
+            v.start()
+            upstream = getattr(v, "url", None)
+            if upstream is not None:
+                from server.runtime.console import VISER_PATH
+
+                self.viser_upstream = upstream.rstrip("/")
+                self.viser_secret = getattr(v, "secret", None)
+                self.viser_url = VISER_PATH
+        log.info("control loop running in process %s", self._proc.pid)
+
+    def _launch(self, timeout: float) -> dict[str, Any]:
+        """Start the process made by :meth:`_spawn` and wait for its ``ready``."""
         self._proc.start()
+        self._proc_started = time.monotonic()
         self._child_conn.close()  # the child's ends live in the child now
         self._child_inputs.close()
         if not self._conn.poll(timeout):
@@ -370,26 +426,126 @@ class LoopProcess(Listeners):
         if kind == "failed":
             self._proc.join(10)
             raise UserError(f"the control loop could not start: {info}")
-        self.class_names = tuple(info["class_names"])
-        self.targets = [TargetInfo.model_validate(t) for t in info["targets"]]
-        self._settings = Settings.model_validate(info["settings"])
-        self._demo = bool(info["demo"])
-        self.model = info["model"]
-        self._reader = threading.Thread(target=self._read, name="loop-reader", daemon=True)
-        self._reader.start()
-        for v in self._views:
-            v.start()
-            upstream = getattr(v, "url", None)
-            if upstream is not None:
-                from server.runtime.console import VISER_PATH
+        return dict(info)
 
-                self.viser_upstream = upstream.rstrip("/")
-                self.viser_secret = getattr(v, "secret", None)
-                self.viser_url = VISER_PATH
-        log.info("control loop running in process %s", self._proc.pid)
+    def _start_reader(self) -> None:
+        self._reader = threading.Thread(
+            target=self._read, args=(self._conn, self._proc), name="loop-reader", daemon=True
+        )
+        self._reader.start()
+
+    # -- a dead loop process -----------------------------------------------------------
+    def _notify_loop(self, event: str, data: dict[str, Any]) -> None:
+        for listener in list(self.loop_listeners):
+            try:
+                listener(event, data)
+            except Exception:
+                log.exception("loop listener %r failed", listener)
+
+    def _on_exit(self, proc: Any) -> None:
+        """The reader saw the loop process's pipe close: say so everywhere, then restart."""
+        self._hub.set_down("control loop down: its process stopped")
+        proc.join(1.0)
+        code = proc.exitcode
+        why = f"control-loop process exited (code {code})"
+        self._dead = why
+        self._down_since = time.monotonic()
+        for loop, fut in list(self._pending.values()):
+            loop.call_soon_threadsafe(_fail, fut, why)
+        if self._stopping:
+            return
+        log.error("%s", why)
+        restarting = self._restart and not self._halt.is_set()
+        self._hub.set_down(f"control loop down: {why}" + ("; restarting it" if restarting else ""))
+        self._notify_loop("down", {"reason": why})
+        if not restarting:
+            return
+        if time.monotonic() - self._proc_started >= self.RESTART_RESET_S:
+            self._next_delay = self.RESTART_FIRST_S
+        self._supervisor = threading.Thread(
+            target=self._supervise, args=(why,), name="loop-supervisor", daemon=True
+        )
+        self._supervisor.start()
+
+    def _supervise(self, why: str) -> None:
+        """Start a new loop process, with backoff, until one runs or stop() is called."""
+        while True:
+            delay = self._next_delay
+            self._next_delay = min(delay * 2, self.RESTART_MAX_S)
+            if self._halt.wait(delay):
+                return
+            try:
+                self._relaunch(why)
+            except Exception as e:
+                log.error(
+                    "restarting the control loop failed (%s); next try in %.1f s",
+                    e,
+                    self._next_delay,
+                )
+                self._hub.set_down(f"control loop down: {why}; restarting failed: {e}")
+                continue
+            return
+
+    def _relaunch(self, why: str) -> None:
+        settings = self._settings
+        with self._send_lock, self._inputs_lock:
+            for c in (self._conn, self._inputs):
+                with contextlib.suppress(OSError):
+                    c.close()
+            self._spawn()
+        try:
+            self._launch(START_TIMEOUT_S)
+            # The safe state: held in an emergency stop until someone re-arms.
+            self._inputs.send(
+                ("control", EmergencyStop(type="estop"), "loop-restart", time.monotonic())
+            )
+            self._apply_settings_directly(settings)
+        except BaseException:
+            with contextlib.suppress(Exception):
+                self._proc.kill()
+                self._proc.join(5)
+            raise
+        if self._halt.is_set():  # stop() came while this one started
+            return
+        self._estop = True
+        self.restarts += 1
+        gap = time.monotonic() - (self._down_since or time.monotonic())
+        self._restart_note = (
+            f"the control loop was restarted after {why} ({gap:.1f} s without it); it is "
+            "held in an emergency stop until re-armed"
+        )
+        self._health = None
+        self._dead = None
+        self._down_since = None
+        self._start_reader()
+        self._hub.set_down(None)
+        log.warning("%s", self._restart_note)
+        self._notify_loop("up", {"reason": why, "gap_s": gap, "restarts": self.restarts})
+
+    def _apply_settings_directly(self, settings: Settings) -> None:
+        """Give a new loop process the settings in force (before its reader runs)."""
+        update = SettingsUpdate.model_validate(settings.model_dump())
+        self._conn.send(("settings", 0, update))
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0 or not self._conn.poll(left):
+                raise RuntimeError("the new control loop did not answer its settings")
+            msg = self._conn.recv()
+            if msg[0] != "settings":
+                continue  # ticks before the answer
+            _, _, got, err = msg
+            if err is not None:
+                raise RuntimeError(f"the new control loop refused the settings: {err}")
+            self._settings = Settings.model_validate(got)
+            return
 
     def stop(self) -> None:
         self._stopping = True
+        self._halt.set()
+        sup = self._supervisor
+        if sup is not None and sup is not threading.current_thread():
+            sup.join(START_TIMEOUT_S)
         for v in reversed(self._views):
             try:
                 v.stop()
@@ -455,17 +611,12 @@ class LoopProcess(Listeners):
         return self._proc.pid
 
     # -- from the loop process -------------------------------------------------------------
-    def _read(self) -> None:
+    def _read(self, conn: Connection, proc: Any) -> None:
         while True:
             try:
-                msg = self._conn.recv()
+                msg = conn.recv()
             except (EOFError, OSError):
-                self._proc.join(1.0)
-                self._dead = f"control-loop process exited (code {self._proc.exitcode})"
-                if not self._stopping:
-                    log.error("%s", self._dead)
-                for loop, fut in list(self._pending.values()):
-                    loop.call_soon_threadsafe(_fail, fut, self._dead)
+                self._on_exit(proc)
                 return
             kind = msg[0]
             if kind == "tick":
@@ -533,7 +684,7 @@ class LoopProcess(Listeners):
     def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
         self.notify_control(msg, source)
         err: str | None = None
-        if msg.type in ("estop", "rearm"):
+        if msg.type in ("estop", "rearm") and self._dead is None:
             self._estop = msg.type == "estop"
         if self._estop and refused_during_estop(msg):
             # the child drops these too; refusing here says so to the operator
@@ -572,9 +723,11 @@ class LoopProcess(Listeners):
             "camera_clients": self._hub.camera_clients,
             "uptime_s": uptime,
         }
+        note = self._restart_note if self._estop else None
         if h is None:
             return Health(
-                status="starting" if self._dead is None else "degraded",
+                status="starting" if self._dead is None and note is None else "degraded",
+                warnings=[] if note is None else [note],
                 protocol_version=PROTOCOL_VERSION,
                 uptime_s=uptime,
                 loop_rate_hz=0.0,
@@ -590,7 +743,17 @@ class LoopProcess(Listeners):
             )
         if self._dead is not None:
             return h.model_copy(
-                update={**clients, "status": "degraded", "faults": [*h.faults, self._dead]}
+                update={
+                    **clients,
+                    "status": "degraded",
+                    "faults": [*h.faults, self._dead],
+                    "loop_rate_hz": 0.0,
+                    "camera_rate_hz": None if h.camera_rate_hz is None else 0.0,
+                }
+            )
+        if note is not None:
+            return h.model_copy(
+                update={**clients, "status": "degraded", "warnings": [*h.warnings, note]}
             )
         return h.model_copy(update=clients)
 

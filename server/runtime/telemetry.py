@@ -14,6 +14,12 @@ number of messages it skipped is counted.
 Telemetry JSON is encoded once per published tick no matter how many clients there
 are. Camera frames are JPEG-encoded at most once per frame and at most ``camera_hz``
 times a second, shared by every camera client.
+
+When the source of the state stops (the loop process died), :meth:`TelemetryHub.set_down`
+says why: every telemetry client gets one ``error`` message with the reason (and nothing
+stale after it), the camera streams send nothing and :meth:`TelemetryHub.latest_jpeg`
+answers None, so no stream passes the last state off as live. ``set_down(None)`` once
+the source runs again.
 """
 
 from __future__ import annotations
@@ -36,6 +42,7 @@ from server.wire.protocol import (
     NO_REACH,
     Autonomy,
     AutonomyStateName,
+    ErrorMessage,
     Gripper,
     Mode,
     Reach,
@@ -59,11 +66,12 @@ class ClientStats:
 
 
 class _Client:
-    __slots__ = ("event", "stats")
+    __slots__ = ("event", "stats", "told_down")
 
     def __init__(self, name: str) -> None:
         self.event = asyncio.Event()
         self.stats = ClientStats(name)
+        self.told_down: str | None = None  # the outage this client was told of
 
 
 class TelemetryHub(Generic[T]):
@@ -107,6 +115,8 @@ class TelemetryHub(Generic[T]):
         self._jpeg_next = 0.0
         self._jpeg_lock: asyncio.Lock | None = None
         self.jpeg_encodes = 0
+        self._down: str | None = None
+        self._down_seq = 0  # counts outages, so a second one is told again
 
     # -- loop-thread side ----------------------------------------------------------------
     def publish(self, item: T) -> None:
@@ -125,6 +135,31 @@ class TelemetryHub(Generic[T]):
             with self._lock:
                 self._wake_pending = False
                 self._loop = None
+
+    def set_down(self, reason: str | None) -> None:
+        """The source has stopped (``reason``) or, with None, runs again. Any thread."""
+        with self._lock:
+            if reason is not None and self._down is None:
+                self._down_seq += 1
+            self._down = reason
+            if reason is not None:
+                self._jpeg = None  # the last frame is not served as if it were live
+            loop = self._loop
+        if loop is not None:
+            with contextlib.suppress(RuntimeError):
+                loop.call_soon_threadsafe(self._wake)
+
+    @property
+    def down(self) -> str | None:
+        """Why the source has stopped; None while it runs."""
+        with self._lock:
+            return self._down
+
+    def _down_notice(self) -> tuple[str, str] | None:
+        with self._lock:
+            if self._down is None:
+                return None
+            return f"{self._down_seq}:{self._down}", self._down
 
     def latest(self) -> tuple[int, T] | None:
         """(sequence number, newest item), or None before the first publish."""
@@ -213,6 +248,12 @@ class TelemetryHub(Generic[T]):
                 client.event.clear()
                 if self._loop is None:
                     return  # detached: the server is shutting down
+                down = self._down_notice()
+                if down is not None:
+                    if client.told_down != down[0]:
+                        client.told_down = down[0]
+                        await send(ErrorMessage(type="error", error=down[1]).model_dump_json())
+                    continue
                 got = self.encoded_latest()
                 if got is None or got[0] == st.last_seq:
                     continue
@@ -226,8 +267,9 @@ class TelemetryHub(Generic[T]):
     # -- camera ------------------------------------------------------------------------------
     async def latest_jpeg(self) -> tuple[int, bytes] | None:
         """(frame index, JPEG) of the newest frame, encoded at most once per frame and
-        at most ``camera_hz`` times a second; None while there is no frame."""
-        if self._frame_of is None:
+        at most ``camera_hz`` times a second; None while there is no frame or the source
+        is down (:meth:`set_down`)."""
+        if self._frame_of is None or self.down is not None:
             return None
         got = self.latest()
         if got is None:
@@ -237,8 +279,8 @@ class TelemetryHub(Generic[T]):
         async with self._jpeg_lock:
             got = self.latest()
             frame = self._frame_of(got[1]) if got is not None else None
-            if frame is None:
-                return self._jpeg
+            if frame is None or self.down is not None:
+                return self._jpeg if self.down is None else None
             now = self._clock()
             cached = self._jpeg
             if cached is not None and (cached[0] == frame.index or now < self._jpeg_next):

@@ -19,7 +19,11 @@ Events (``kind`` → ``data``):
 - ``wrist``: the wrist/gripper trace at the same rate — ``{"cmd_deg", "arm_deg",
   "gripper_closed", "autonomy"}``;
 - ``settings``: θ and mode at the session start and on every change —
-  ``{"threshold", "mode"}``.
+  ``{"threshold", "mode"}``;
+- ``loop``: the control loop stopped or runs again (a loop process that died and was
+  restarted) — ``{"state": "down", "reason"}`` and ``{"state": "up", "reason", "gap_s",
+  "restarts"}``: nothing was controlled or recorded between the two. The session's
+  MCAP recording gets the same events on ``/study``.
 """
 
 from __future__ import annotations
@@ -63,6 +67,9 @@ class ConsoleRecorder:
     def attach(self, console: _Listenable) -> None:
         console.tick_listeners.append(self.on_tick)
         console.control_listeners.append(self.on_control)
+        loop = getattr(console, "loop_listeners", None)
+        if loop is not None:  # a loop in its own process, which can die and restart
+            loop.append(self.on_loop)
         self._console = console
 
     def detach(self) -> None:
@@ -72,7 +79,18 @@ class ConsoleRecorder:
                 c.tick_listeners.remove(self.on_tick)
             if self.on_control in c.control_listeners:
                 c.control_listeners.remove(self.on_control)
+            loop = getattr(c, "loop_listeners", None)
+            if loop is not None and self.on_loop in loop:
+                loop.remove(self.on_loop)
             self._console = None
+
+    # -- the loop process's supervisor -------------------------------------------------
+    def on_loop(self, event: str, data: dict[str, Any]) -> None:
+        """The control loop went ``down`` or is ``up`` again: the gap goes on record."""
+        self.service.record("loop", {"state": event, **data})
+        if event == "up":
+            self._settings = None  # the new loop's settings go on record afresh
+            self._autonomy = None
 
     # -- web-server thread -------------------------------------------------------------
     def on_control(self, msg: AnyControl) -> None:

@@ -357,7 +357,9 @@ class Health(_Wire):
 
 
 class ErrorMessage(_Wire):
-    """Sent before the server closes a WebSocket because of a bad message."""
+    """Sent before the server closes a WebSocket because of a bad message; on
+    ``/ws/telemetry`` also once when the control loop stops (the socket stays open and
+    telemetry resumes when the loop runs again)."""
 
     type: Literal["error"]
     error: str

@@ -46,6 +46,97 @@ def served(tmp_path: Any) -> Iterator[Any]:
     auth.close()
 
 
+class _Session:
+    """A stand-in study service with a session running: what the recorder records."""
+
+    running_session_id = 7
+
+    def __init__(self) -> None:
+        self.events: list[tuple[str, dict[str, Any]]] = []
+
+    def record(self, kind: str, data: dict[str, Any]) -> bool:
+        self.events.append((kind, data))
+        return True
+
+
+def test_a_killed_loop_process_is_seen_at_once_said_everywhere_and_restarted_safely(
+    served: Any,
+) -> None:
+    """kill -9 of the loop child: the pipe's end of file says so at once (no polling);
+    health, telemetry, the camera and control all say the loop is down; a new loop
+    process starts with the settings in force, held in an emergency stop; the running
+    session notes the gap."""
+    import signal
+    import threading
+
+    import httpx
+
+    from server.backend import ESTOP_REFUSAL
+    from server.study.recorder import ConsoleRecorder
+
+    lp: LoopProcess = served.lp
+    session = _Session()
+    ConsoleRecorder(session).attach(lp)  # type: ignore[arg-type]
+    down, checked, up = threading.Event(), threading.Event(), threading.Event()
+
+    def on_loop(event: str, data: dict[str, Any]) -> None:
+        if event == "down":
+            down.set()
+            checked.wait(60)  # holds the restart until the outage has been looked at
+        else:
+            up.set()
+
+    lp.loop_listeners.append(on_loop)
+    http = httpx.Client(headers=served.headers, timeout=30)
+    r = http.put(f"{served.url}/api/settings", json={"threshold": 0.65})
+    assert r.status_code == 200
+    old_pid = lp.loop_pid
+
+    async def main() -> None:
+        async with (
+            connect(f"{served.ws}/ws/telemetry", additional_headers=served.headers) as tel,
+            connect(f"{served.ws}/ws/control", additional_headers=served.headers) as ctl,
+        ):
+            assert json.loads(await tel.recv())["type"] == "hello"
+            await _tick(tel)
+            assert old_pid is not None
+            os.kill(old_pid, signal.SIGKILL)
+            assert await asyncio.to_thread(down.wait, 30)
+            try:
+                h = (await asyncio.to_thread(http.get, f"{served.url}/api/health")).json()
+                assert h["status"] == "degraded" and h["loop_rate_hz"] == 0.0
+                assert any("control-loop process exited (code -9)" in f for f in h["faults"])
+                cam = await asyncio.to_thread(http.get, f"{served.url}/api/camera.jpg")
+                assert cam.status_code == 503 and "control loop down" in cam.json()["detail"]
+                while (m := json.loads(await tel.recv()))["type"] == "telemetry":
+                    pass  # ticks sent before the loop died
+                assert m["type"] == "error" and "control loop down" in m["error"]
+                await ctl.send(json.dumps({"type": "keydown", "key": "left"}))
+                ack = ControlAck.model_validate_json(await ctl.recv())
+                assert not ack.ok and ack.error is not None and "exited" in ack.error
+            finally:
+                checked.set()
+            assert await asyncio.to_thread(up.wait, 120)
+            await _tick(tel)  # telemetry flows again on the same socket
+            await ctl.send(json.dumps({"type": "keydown", "key": "left"}))
+            ack = ControlAck.model_validate_json(await ctl.recv())
+            assert not ack.ok and ack.error == ESTOP_REFUSAL  # the safe state
+
+    try:
+        asyncio.run(main())
+        assert lp.loop_pid != old_pid and lp.running and lp.restarts == 1
+        assert lp.get_settings().threshold == 0.65
+        h = http.get(f"{served.url}/api/health").json()
+        assert h["status"] == "degraded" and any("restarted" in w for w in h["warnings"])
+        loop_events = [d for k, d in session.events if k == "loop"]
+        assert [e["state"] for e in loop_events] == ["down", "up"]
+        assert "code -9" in loop_events[0]["reason"] and loop_events[1]["gap_s"] > 0
+        r = http.put(f"{served.url}/api/settings", json={"threshold": 0.7})
+        assert r.status_code == 200 and r.json()["threshold"] == 0.7  # the new loop answers
+    finally:
+        http.close()
+
+
 async def _tick(tel: Any) -> TelemetryMessage:
     while True:
         m = json.loads(await tel.recv())
@@ -111,7 +202,7 @@ def test_a_dead_loop_process_shows_in_health_and_refuses_input(tmp_path: Any) ->
     config = load_config(
         None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
     )
-    lp = LoopProcess(config, require_model=False)
+    lp = LoopProcess(config, require_model=False, restart=False)
     lp.start()
     try:
         lp._proc.kill()
@@ -273,7 +364,7 @@ def test_a_loop_process_reaped_elsewhere_counts_as_stopped(
     config = load_config(
         None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
     )
-    lp = LoopProcess(config, require_model=False, child_main=_exit_soon_after_ready)
+    lp = LoopProcess(config, require_model=False, child_main=_exit_soon_after_ready, restart=False)
     real_waitpid = os.waitpid
     reaped_elsewhere: set[int] = set()
 

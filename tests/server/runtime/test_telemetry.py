@@ -132,3 +132,37 @@ def test_encode_jpeg_round_trip() -> None:
     back = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     assert back.shape == (16, 16, 3)
     assert back[..., 2].mean() > 150 and back[..., 0].mean() < 50  # BGR: red channel last
+
+
+def test_a_hub_whose_source_is_down_says_so_once_and_serves_no_stale_frame() -> None:
+    """set_down: each telemetry client gets one error with the reason and nothing stale
+    after it; the newest frame is not served as live; set_down(None) resumes."""
+
+    async def main() -> None:
+        hub = snapshot_hub()
+        hub.attach()
+        sent: asyncio.Queue[str] = asyncio.Queue()
+
+        async def send(text: str) -> None:
+            await sent.put(text)
+
+        task = asyncio.create_task(hub.stream(send, name="c"))
+        hub.publish(make_snapshot(0))
+        assert json.loads(await asyncio.wait_for(sent.get(), 5))["type"] == "telemetry"
+        assert await hub.latest_jpeg() is not None
+        hub.set_down("control loop down: its process stopped")
+        hub.publish(make_snapshot(1))  # a tick still in flight when it died
+        m = json.loads(await asyncio.wait_for(sent.get(), 5))
+        assert m == {"type": "error", "error": "control loop down: its process stopped"}
+        assert hub.down is not None and await hub.latest_jpeg() is None
+        hub.set_down(None)
+        hub.publish(make_snapshot(2))
+        m = json.loads(await asyncio.wait_for(sent.get(), 5))
+        assert m["type"] == "telemetry"
+        assert sent.empty()  # one error only, then the new tick
+        hub.set_down("again")  # a second outage is told again
+        assert json.loads(await asyncio.wait_for(sent.get(), 5))["error"] == "again"
+        hub.detach()
+        await asyncio.wait_for(task, 5)
+
+    asyncio.run(main())

@@ -275,7 +275,11 @@ export interface Health {
   warnings?: string[];
 }
 
-/** Sent before the server closes a WebSocket because of a bad message. */
+/**
+ * Sent before the server closes a WebSocket because of a bad message; on
+ * ``/ws/telemetry`` also once when the control loop stops (the socket stays open and
+ * telemetry resumes when the loop runs again).
+ */
 export interface ErrorMessage {
   type: "error";
   error: string;
