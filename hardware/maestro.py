@@ -15,6 +15,13 @@ Go Home            0xA2                                          —
 
 Targets and positions are in quarter-microseconds: channel 2 to 1500 µs is
 ``0x84 0x02 0x70 0x2E`` (1500 × 4 = 6000). Reading the errors clears them.
+
+The serial timeout (a device setting, off by default; docs/hardware.md says how to set
+it for the wrist): when the Maestro hears no valid command for that long it raises
+``serial_timeout_error`` (bit 5) and, as on every error, sends its servos to their home
+positions. That is what protects the arm when the host goes silent (a crashed control
+loop). :class:`MaestroBus` reports it in the state after it happened, also when it was
+latched before ``connect()`` (a restarted loop finds it there).
 """
 
 from __future__ import annotations
@@ -56,6 +63,11 @@ ERROR_BITS: dict[int, str] = {
     7: "script_call_stack_error",
     8: "script_program_counter_error",
 }
+SERIAL_TIMEOUT = ERROR_BITS[5]
+SERIAL_TIMEOUT_MEANS = (
+    "the Maestro heard no command for its serial timeout and sent the servos to their "
+    "home positions"
+)
 
 
 def encode_14bit(value: int) -> bytes:
@@ -284,6 +296,8 @@ class MaestroBus(ServoBus):
         )
         self._clock = clock
         self._last = ArmState(0.0, 0.0, False, clock(), healthy=False, errors=("not connected",))
+        #: errors latched before connect(): reported in the next state, then gone
+        self._latched: tuple[str, ...] = ()
 
     @property
     def connected(self) -> bool:
@@ -303,6 +317,9 @@ class MaestroBus(ServoBus):
             raise
         if stale:
             log.warning("Maestro on %s had latched errors (now cleared): %s", c.port, stale)
+        if SERIAL_TIMEOUT in stale:
+            log.error("Maestro on %s: %s (while this host was away)", c.port, SERIAL_TIMEOUT_MEANS)
+        self._latched = stale
 
     def close(self) -> None:
         self.maestro.close()
@@ -331,6 +348,11 @@ class MaestroBus(ServoBus):
         c = self.config
         pos_us = self.maestro.get_position_us(c.wrist.channel)
         errors = self.maestro.get_errors()
+        if self._latched:
+            errors = (*self._latched, *(e for e in errors if e not in self._latched))
+            self._latched = ()
+        elif SERIAL_TIMEOUT in errors:
+            log.error("Maestro on %s: %s", c.port, SERIAL_TIMEOUT_MEANS)
         self._last = ArmState(
             wrist_deg=c.wrist.us_to_deg(pos_us),
             wrist_cmd_deg=sent_deg,

@@ -150,6 +150,25 @@ def test_bus_maps_command_to_channels_and_reports_errors(peer: PtyMaestro) -> No
     assert peer.speeds[4] == 60
 
 
+def test_bus_reports_a_serial_timeout_the_device_raised(
+    peer: PtyMaestro, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The Maestro's serial timeout fired while the host was silent (a dead control loop):
+    the state after it says so, also when it was latched before connect() (a restarted
+    loop finds it there), and once only: reading the register clears it."""
+    peer.error_bits = 1 << 5  # raised while nobody was connected
+    with MaestroBus(MaestroConfig(port=peer.port)) as bus:
+        st = bus.apply(ServoCommand(wrist_deg=0.0, gripper_closed=False))
+        assert not st.healthy and st.errors == ("serial_timeout_error",)
+        assert "sent the servos to their home positions" in caplog.text
+        assert bus.apply(ServoCommand(wrist_deg=0.0, gripper_closed=False)).healthy
+        peer.error_bits = 1 << 5  # raised while connected
+        caplog.clear()
+        st = bus.state()
+        assert not st.healthy and st.errors == ("serial_timeout_error",)
+        assert "home positions" in caplog.text
+
+
 def test_bus_unplug_raises_then_reconnects(peer: PtyMaestro) -> None:
     bus = MaestroBus(MaestroConfig(port=peer.port))
     bus.connect()
