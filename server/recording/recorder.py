@@ -11,14 +11,26 @@
 
 Lease changes come from ``auth.lease`` (:meth:`on_lease`), study events from the study
 service (:meth:`on_study_event`).
+
+It never claims to record what it does not: a file that cannot be created (a read-only
+or full folder) or whose writer fails mid-run (the disk filled) ends the claim at once
+(:meth:`state` says ``recording: false`` with the ``error``), and ``note`` is told
+(``grasp serve`` writes it into the running study session as a ``recording`` event:
+which file, from when, why). :meth:`problem` says why recording cannot work now — the
+last failure, or, while no file is open, a test write into the folder (the health check
+and the start of a study session ask it; a test write rather than permission bits,
+which say nothing when the console runs as root).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import logging
+import os
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -28,6 +40,8 @@ from server.runtime.telemetry import Snapshot
 
 log = logging.getLogger(__name__)
 
+#: problem(): a test write at most this often (health is asked every 2 s per page)
+PROBE_EVERY_S = 2.0
 #: Operator messages that are not recorded (one per connection every 100 ms).
 NOT_RECORDED = frozenset({"heartbeat"})
 #: Session events the study recorder (server/study/recorder.py) makes from the console's
@@ -55,8 +69,16 @@ class ConsoleRecording:
         max_queue: int | None = None,
         flush_s: float | None = None,
         on_flush: Callable[[WriterStats], None] | None = None,
+        note: Callable[[int | None, dict[str, Any]], None] | None = None,
+        opener: Callable[[Path], Any] | None = None,
     ) -> None:
+        """``note(session_id, data)``: told when a file could not be made or failed
+        (``data``: ``state`` ``not_recorded`` or ``failed``, ``file``, ``reason``);
+        ``opener``: see :class:`McapWriter`."""
         self.directory = Path(directory)
+        self.note = note
+        self._failure: str | None = None
+        self._probed: tuple[float, str | None] | None = None  # (when, result)
         self.pose_of = pose_of
         self.settings_of = settings_of
         self.scene = scene
@@ -72,6 +94,8 @@ class ConsoleRecording:
             self._writer_kw["flush_s"] = flush_s
         if on_flush is not None:
             self._writer_kw["on_flush"] = on_flush
+        if opener is not None:
+            self._writer_kw["opener"] = opener
         self._lock = threading.Lock()
         self._writer: McapWriter | None = None
         self._session: int | None = None
@@ -119,13 +143,72 @@ class ConsoleRecording:
                 settings_of=self.settings_of,
                 camera_format=self.camera_format,
                 jpeg_quality=self.jpeg_quality,
-                on_closed=self.finished.append,
+                on_closed=self._on_closed,
                 **self._writer_kw,
             )
-            w.start()
+            try:
+                w.start()
+            except OSError as e:
+                self._failure = str(e)
+                raise
             self._writer = w
+            self._failure = None
         log.info("recording to %s", path)
         return path
+
+    def _on_closed(self, stats: WriterStats) -> None:
+        """A writer finished (its own thread): a failed one ends the claim to record."""
+        self.finished.append(stats)
+        if stats.error is None:
+            return
+        with self._lock:
+            w = self._writer
+            if w is None or w.path != stats.path:
+                return  # closed on purpose before it failed
+            self._writer = None
+            session = self._session
+            self._failure = f"recording {stats.path.name} failed: {stats.error}"
+        log.error("%s; nothing more is recorded until a new file starts", self._failure)
+        self._tell(session, {"state": "failed", "file": stats.path.name, "reason": stats.error})
+
+    def _tell(self, session: int | None, data: dict[str, Any]) -> None:
+        if self.note is None:
+            return
+        try:
+            self.note(session, data)
+        except Exception:
+            log.exception("recording note failed")
+
+    def problem(self) -> str | None:
+        """Why recording cannot work now, or None: the last failure, else (while no file
+        is open) whether a small file can be written into the folder."""
+        if self._failure is not None:
+            return self._failure
+        if self._writer is not None:
+            return None  # a file is being written
+        now = time.monotonic()
+        cached = self._probed
+        if cached is not None and now - cached[0] < PROBE_EVERY_S:
+            return cached[1]
+        got = self.probe()
+        self._probed = (now, got)
+        return got
+
+    def probe(self) -> str | None:
+        """Whether a small file can be written into the folder now: None, or why not."""
+        probe = self.directory / f".write-test-{os.getpid()}-{threading.get_ident()}"
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            with open(probe, "wb") as f:
+                f.write(b"\0" * 4096)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as e:
+            return f"recordings cannot be written to {self.directory}: {e}"
+        finally:
+            with contextlib.suppress(OSError):
+                probe.unlink()
+        return None
 
     def _metadata(self) -> dict[str, str]:
         if self.metadata is None:
@@ -156,6 +239,7 @@ class ConsoleRecording:
             "session_id": self._session,
             "free_run": self.free_run,
             "dropped": 0 if w is None else w.stats.dropped,
+            "error": self._failure,
         }
 
     def start_free_run(self) -> Path:
@@ -222,6 +306,9 @@ class ConsoleRecording:
                 self.start(name, kind="study_session", session_id=str(session_id))
             except OSError as e:
                 log.error("session %s is not recorded: %s", session_id, e)
+                self._tell(
+                    int(session_id), {"state": "not_recorded", "file": name, "reason": str(e)}
+                )
                 return
             self._session = int(session_id)
             if self.link is not None:

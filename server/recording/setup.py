@@ -56,6 +56,7 @@ def build_recording(
         jpeg_quality=config.jpeg_quality,
         free_run=config.record,
         link=study.link_recording if study is not None else None,
+        note=(lambda _sid, data: study.record("recording", data)) if study is not None else None,
     )
     rec.attach(console)
     if study is not None:

@@ -14,6 +14,7 @@ reads it anyway and ``grasp recording repair`` rewrites it with one.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import queue
@@ -111,7 +112,10 @@ class McapWriter:
         flush_s: float = FLUSH_S,
         on_flush: Callable[[WriterStats], None] | None = None,
         on_closed: Callable[[WriterStats], None] | None = None,
+        opener: Callable[[Path], Any] | None = None,
     ) -> None:
+        """``opener``: makes the file object the MCAP is written to (default: the MCAP
+        library creates ``path``); tests give one that fails like a full disk."""
         if camera_format not in ("jpeg", "png"):
             raise ValueError(f"camera_format must be jpeg or png, got {camera_format!r}")
         self.path = Path(path)
@@ -123,6 +127,8 @@ class McapWriter:
         self.settings_of = settings_of
         self.on_flush = on_flush
         self.on_closed = on_closed
+        self.opener = opener
+        self._io: _SeenErrors | None = None
         self.stats = WriterStats(self.path)
         self._q: queue.Queue[tuple[Any, ...] | None] = queue.Queue(maxsize=max_queue)
         self._offset_ns = time.time_ns() - time.monotonic_ns()
@@ -197,7 +203,7 @@ class McapWriter:
         try:
             self._loop()
         except Exception as e:  # never let a recording fault reach the console
-            self.stats.error = f"{type(e).__name__}: {e}"
+            self.stats.error = f"{type(e).__name__}: {e}{self._io_cause()}"
             log.exception("recording %s failed; the file holds what was flushed", self.path)
         finally:
             try:
@@ -221,6 +227,24 @@ class McapWriter:
                 except Exception:
                     log.exception("recording closed callback failed")
 
+    def _io_cause(self) -> str:
+        """What the operating system said, when the MCAP library hides it (it reports
+        only "I/O error"): the file object's own error, else a test write beside it."""
+        if self._io is not None and self._io.error is not None:
+            return f" ({self._io.error})"
+        probe = self.path.parent / f".{self.path.name}.write-test"
+        try:
+            with open(probe, "wb") as f:
+                f.write(b"\0" * 4096)
+                f.flush()
+                os.fsync(f.fileno())
+        except OSError as e:
+            return f" ({e})"
+        finally:
+            with contextlib.suppress(OSError):
+                probe.unlink()
+        return ""
+
     def _open(self) -> None:
         self._ctx = foxglove.Context()
         opts = MCAPWriteOptions(
@@ -229,7 +253,11 @@ class McapWriter:
             compression_threads=0,  # no extra threads: the machine's cores are the loop's
             profile="",
         )
-        self._writer = foxglove.open_mcap(self.path, context=self._ctx, writer_options=opts)
+        self._io = None
+        target: Any = self.path
+        if self.opener is not None:
+            target = self._io = _SeenErrors(self.opener(self.path))
+        self._writer = foxglove.open_mcap(target, context=self._ctx, writer_options=opts)
         self._camera = CompressedImageChannel("/camera", context=self._ctx)
         self._tf = FrameTransformsChannel("/tf", context=self._ctx)
         self._scene = SceneUpdateChannel("/scene", context=self._ctx)
@@ -385,6 +413,37 @@ class McapWriter:
                 log_time=ns,
             )
             self._count("/tf")
+
+
+class _SeenErrors:
+    """A file object that remembers the last OSError it raised (the MCAP library turns
+    it into a bare "I/O error")."""
+
+    def __init__(self, f: Any) -> None:
+        self._f = f
+        self.error: OSError | None = None
+
+    def _call(self, name: str, *args: Any) -> Any:
+        try:
+            return getattr(self._f, name)(*args)
+        except OSError as e:
+            self.error = e
+            raise
+
+    def write(self, data: Any) -> Any:
+        return self._call("write", data)
+
+    def seek(self, *args: Any) -> Any:
+        return self._call("seek", *args)
+
+    def tell(self) -> Any:
+        return self._call("tell")
+
+    def flush(self) -> Any:
+        return self._call("flush")
+
+    def close(self) -> Any:
+        return self._call("close")
 
 
 def _lower_thread_priority(nice: int) -> None:

@@ -41,6 +41,7 @@ class RecordingState(BaseModel):
     session_id: int | None  # the study session being recorded, if that is what it is
     free_run: bool  # runs outside study sessions are recorded (the console's toggle)
     dropped: int  # items the current file lost to a full queue
+    error: str | None = None  # the last file could not be made or failed (disk full…)
 
 
 class RecordingToggle(BaseModel):

@@ -155,14 +155,42 @@ def update_participant(
 async def start_session(
     body: schemas.SessionStart, study: StudyDep, request: Request
 ) -> schemas.SessionDetail:
-    """Start the participant's next scheduled session (answers once it is on disk)."""
+    """Start the participant's next scheduled session (answers once it is on disk).
+
+    When the console records but cannot write a recording now (a read-only or full
+    folder), the start is refused (409, with the reason) unless the body says
+    ``without_recording: true``; that start is audited (``session.start_unrecorded``)
+    and the session's record gets a ``recording`` event saying it was not recorded."""
     if study.running_session_id is not None:
         raise Conflict(f"session {study.running_session_id} is running; stop it first")
     p = await run_in_threadpool(study.participant, body.participant_id)
     if p.next_session is None:
         raise Conflict(f"participant {p.code} has no scheduled session left")
+    rec: Any = getattr(request.app.state, "recording", None)
+    problem = None if rec is None else await run_in_threadpool(rec.probe)
+    if problem is not None and not body.without_recording:
+        raise Conflict(
+            f"the session cannot be recorded: {problem}. Fix the recordings folder, or "
+            "start the session without recording (without_recording: true)"
+        )
     await _switch_mode(request, p.next_session.mode)
-    return await run_in_threadpool(study.start_next, body.participant_id)
+    out = await run_in_threadpool(study.start_next, body.participant_id)
+    if problem is not None:
+        user = current_user(request)
+        auth: Any = getattr(request.app.state, "auth", None)
+        if auth is not None:
+            await run_in_threadpool(
+                auth.audit.write,
+                "session.start_unrecorded",
+                user.username,
+                session_id=out.id,
+                reason=problem,
+            )
+        study.record("recording", {"state": "not_recorded", "reason": problem, "by": user.username})
+        log.warning(
+            "session %s started without recording by %s: %s", out.id, user.username, problem
+        )
+    return out
 
 
 @router.get("/sessions/current", response_model=schemas.SessionDetail | None)

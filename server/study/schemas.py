@@ -82,6 +82,8 @@ class ParticipantDetail(Participant):
 class SessionStart(BaseModel):
     model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
     participant_id: int = Field(ge=1, le=2**63 - 1)
+    #: start although the console cannot record (audited; the session's record says so)
+    without_recording: bool = False
 
 
 class CountingErrorIn(BaseModel):

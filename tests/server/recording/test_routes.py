@@ -3,6 +3,7 @@ errors for what is not there (or not theirs to read)."""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -83,6 +84,7 @@ def test_the_record_toggle_records_free_runs(served: StudyServed, tmp_path: Path
         "session_id": None,
         "free_run": False,
         "dropped": 0,
+        "error": None,
     }
     from server.recording.reader import is_complete
 
@@ -101,3 +103,52 @@ def test_a_server_without_recording_says_so(tmp_path: Path) -> None:
         assert got.status_code == 200 and got.json()["available"] is False
         r = api.put("/api/recording", json={"free_run": True})
         assert r.status_code == 409 and "does not record" in r.json()["detail"]
+
+
+def _unrecordable_start(served: StudyServed, why: str) -> None:
+    """What a clinician meets when the recordings cannot be written: health says so, a
+    plain start is refused, an explicit start without recording works, is audited, and
+    the session's record says it was not recorded."""
+    clara = served.api("clara")
+    h = clara.get("/api/health").json()
+    assert h["status"] == "degraded"
+    assert any(w.startswith("not recording: ") and why in w for w in h["warnings"])
+    pid = served.study.create_participant(ParticipantCreate(code="P09")).id
+    r = clara.post("/api/sessions", json={"participant_id": pid})
+    assert r.status_code == 409
+    assert "cannot be recorded" in r.json()["detail"] and "without_recording" in r.json()["detail"]
+    assert served.study.running_session_id is None
+    r = clara.post("/api/sessions", json={"participant_id": pid, "without_recording": True})
+    assert r.status_code == 201
+    sid = r.json()["id"]
+    served.study.flush()
+    [entry] = served.auth.audit.entries(action="session.start_unrecorded")
+    assert entry.username == "clara" and entry.detail is not None
+    assert entry.detail["session_id"] == sid and why in entry.detail["reason"]
+    events = clara.get(f"/api/sessions/{sid}").json()["events"]
+    notes = [e["data"] for e in events if e["kind"] == "recording"]
+    assert notes and all(n["state"] == "not_recorded" for n in notes)
+    assert any(n.get("by") == "clara" for n in notes)
+    assert clara.get(f"/api/sessions/{sid}").json()["recordings"] == []
+
+
+def test_a_recordings_path_that_is_no_folder_is_said_and_needs_an_explicit_start(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "rec").write_text("not a folder")  # fails for root too
+    with study_served(tmp_path, tmp_path / "console.db", recordings_dir=tmp_path / "rec") as s:
+        _unrecordable_start(s, "cannot be written")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only folder anyway")
+def test_a_read_only_recordings_folder_is_said_and_needs_an_explicit_start(
+    tmp_path: Path,
+) -> None:
+    folder = tmp_path / "rec"
+    folder.mkdir()
+    folder.chmod(0o555)
+    try:
+        with study_served(tmp_path, tmp_path / "console.db", recordings_dir=folder) as s:
+            _unrecordable_start(s, "Permission denied")
+    finally:
+        folder.chmod(0o755)

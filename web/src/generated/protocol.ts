@@ -363,6 +363,8 @@ export interface ParticipantDetail {
 export interface SessionStart {
   /** ≥ 1, ≤ 9223372036854775807 */
   participant_id: number;
+  /** default false */
+  without_recording?: boolean;
 }
 
 export interface CountingErrorIn {
@@ -507,6 +509,8 @@ export interface RecordingState {
   session_id: number | null;
   free_run: boolean;
   dropped: number;
+  /** default null */
+  error?: string | null;
 }
 
 export interface EstimateSeries {
