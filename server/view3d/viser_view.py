@@ -56,20 +56,47 @@ HALO_LOW = (255, 170, 0)
 
 # --------------------------------------------------------------------------- viewpoints
 
-#: Camera presets (world metres, z up): position and the point looked at, framed on the
-#: seated user's forearm (y ≈ −0.8 m, z ≈ 1.1 m) and the target row on the table
-#: (y ≈ −0.05 m, z = 0.75 m, x within ±0.26 m). ``overview`` is the default.
+#: Camera presets (world metres, z up): position and the point looked at. Each frames the
+#: seated user's forearm at every seat (y ≈ −0.8 m, z ≈ 1.1 m) and the whole target row on
+#: the table (y ≈ −0.05 m, z = 0.75 m, x within ±0.26 m) in the console's small embedded
+#: view, above the strip its bottom bar takes (``tests/server/view3d`` projects them).
+#: ``overview`` is the default.
 CAMERA_PRESETS: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]] = {
-    "overview": ((0.6, -1.4, 1.45), (0.0, -0.4, 0.86)),
-    "behind user": ((0.0, -1.45, 1.35), (0.0, -0.05, 0.8)),
-    "side": ((1.35, -0.42, 1.05), (0.0, -0.42, 0.9)),
-    "top": ((0.0, -0.6, 2.2), (0.0, -0.38, 0.78)),
+    "overview": ((0.67, -1.75, 1.89), (0.0, -0.55, 0.99)),
+    "behind user": ((0.0, -1.49, 1.7), (0.0, -0.55, 0.95)),
+    "side": ((1.57, -0.63, 1.6), (0.0, -0.55, 0.89)),
+    "top": ((0.0, -1.13, 3.67), (0.0, -0.55, 0.79)),
 }
 #: Vertical field of view of the default camera (Viser's own default is 75°).
 CAMERA_FOV_DEG = 50.0
 
 
 # --------------------------------------------------------------------------- geometry
+
+
+def project(
+    position: tuple[float, float, float],
+    look_at: tuple[float, float, float],
+    points: np.ndarray,
+    *,
+    fov_deg: float = CAMERA_FOV_DEG,
+    aspect: float = 1.0,
+) -> np.ndarray:
+    """Where world ``points`` (N×3) land in the image of a camera at ``position`` looking
+    at ``look_at`` with +z up and vertical field of view ``fov_deg``: N×3 of x and y in
+    normalised device coordinates (−1…1 left→right, bottom→top) and the depth in metres
+    (negative: behind the camera)."""
+    pos = np.asarray(position, dtype=np.float64)
+    fwd = np.asarray(look_at, dtype=np.float64) - pos
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, np.array([0.0, 0.0, 1.0]))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    d = np.asarray(points, dtype=np.float64).reshape(-1, 3) - pos
+    depth = d @ fwd
+    t = math.tan(math.radians(fov_deg) / 2)
+    return np.stack([(d @ right) / (depth * t * aspect), (d @ up) / (depth * t), depth], axis=1)
+
 
 
 def forearm_frame(forward: np.ndarray, roll_deg: float = 0.0) -> np.ndarray:
@@ -113,6 +140,27 @@ def disable_share_links(server: Any) -> None:
     server.request_share_url = refuse
     with contextlib.suppress(Exception):
         server.gui.configure_theme(show_share_button=False)
+
+
+#: The id of the toast Viser's web client raises by itself on a software WebGL renderer
+#: (a machine without a GPU): in the console's small embedded view it covered half the
+#: scene, and the console cannot act on it.
+SOFTWARE_WEBGL_TOAST = "webgl-software-rendering"
+
+
+def hide_software_webgl_toast(server: Any) -> None:
+    """Each client that connects is told to close Viser's software-rendering toast: the
+    client shows it before it connects, and Viser's own message for closing a
+    notification closes it by its id."""
+    from viser._messages import RemoveNotificationMessage
+
+    def on_connect(client: Any) -> None:
+        with contextlib.suppress(Exception):
+            client._websock_connection.queue_message(
+                RemoveNotificationMessage(SOFTWARE_WEBGL_TOAST)
+            )
+
+    server.on_client_connect(on_connect)
 
 
 class ViserView:
@@ -306,6 +354,8 @@ class ViserView:
         disable_share_links(self.server)
         self.secret = new_secret()
         require_secret(self.server, self.secret)
+        with contextlib.suppress(Exception):
+            hide_software_webgl_toast(self.server)
         self._build_scene()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="viser-view", daemon=True)

@@ -199,6 +199,31 @@ def test_operator_controls_and_arm_state_fit_a_1280x720_laptop(
     page.screenshot(path=str(artifacts / "console-1280x720-estop.png"))
 
 
+def test_a_running_study_session_leaves_the_controls_on_a_1280x720_screen(
+    sized: Any, web_dist: Path, tmp_path: Path, artifacts: Path
+) -> None:
+    """The study banner under the top bar pushes the panels down: the operator's controls
+    and the recording-status line under them still fit a 1280×720 laptop."""
+    from playwright.sync_api import expect
+
+    with study_served(web_dist, tmp_path / "console.db") as study:
+        api = study.api()
+        pid = api.post("/api/participants", json={"code": "P01"}).json()["id"]
+        page = sized(LAPTOP)
+        sign_in(page, study.url, "clara", "/")
+        open_console(page, study.url)
+        api.post("/api/sessions", json={"participant_id": pid})
+        expect(tid(page, "study-banner")).to_have_attribute(
+            "data-state", "running", timeout=TIMEOUT_MS
+        )
+        expect(tid(page, "record-status")).not_to_be_empty(timeout=TIMEOUT_MS)
+        page.screenshot(path=str(artifacts / "console-1280x720-study.png"))
+        assert page.evaluate("window.scrollY") == 0
+        wanted = (*OPERATOR_VIEW, "study-banner", "record-toggle", "record-status")
+        outside = {t: box for t in wanted for ok, box in [in_view(page, t)] if not ok}
+        assert outside == {}, f"with the study banner, off screen at 1280×720: {outside}"
+
+
 def test_touch_buttons_are_at_the_top_of_a_768x1024_tablet(
     sized: Any, served: Served, artifacts: Path
 ) -> None:
@@ -209,6 +234,29 @@ def test_touch_buttons_are_at_the_top_of_a_768x1024_tablet(
     for t in ("btn-left", "btn-gripper", "btn-right"):
         box = tid(page, t).bounding_box()
         assert box["height"] >= 48 and box["width"] >= 48, (t, box)  # finger-sized
+
+
+@pytest.mark.parametrize("viewport", [LAPTOP, TABLET], ids=["1280x720", "768x1024"])
+def test_the_3d_view_is_in_view_without_scrolling(
+    sized: Any, served: Served, artifacts: Path, viewport: dict[str, int]
+) -> None:
+    """The 3-D view sits where the operator looks: its whole box and its preset buttons
+    inside the window as the page opens, at a laptop's and a tablet's size; and the
+    iframe runs below its box by Viser's bottom bar, which the box clips."""
+    page = _served_page(sized, viewport, served)
+    size = f"{viewport['width']}x{viewport['height']}"
+    page.screenshot(path=str(artifacts / f"console-3d-view-{size}.png"))
+    assert page.evaluate("window.scrollY") == 0
+    for t in ("viser-box", "view-preset-0", "view-preset-3"):
+        ok, box = in_view(page, t)
+        assert ok, f"{t} off screen at {size}: {box}"
+    box = tid(page, "viser-box").bounding_box()
+    assert box["height"] >= 200 and box["width"] >= 300, box  # a view, not a thumbnail
+    frame = tid(page, "viser-frame").bounding_box()
+    assert frame["y"] == box["y"] and frame["height"] >= box["height"] + 90, (frame, box)
+    assert page.evaluate(
+        "getComputedStyle(document.querySelector('[data-testid=viser-box]')).overflow"
+    ) == "hidden"
 
 
 def test_emergency_stop_holds_everything_until_rearmed(

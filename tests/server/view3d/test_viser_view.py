@@ -130,3 +130,76 @@ def test_opens_framed_on_the_arm_and_targets_with_the_panel_minimized(
             ray = point - np.asarray(pos)
             angle = np.degrees(np.arccos(ray @ fwd / np.linalg.norm(ray)))
             assert angle < vv.CAMERA_FOV_DEG / 2, (name, point, angle)
+
+
+#: The console's embedded view (web/src/style.css): the iframe's width and height, of which
+#: Viser's bottom bar takes the lowest 96 px, at 1280×720 and 768×1024.
+EMBEDDED = {"laptop": (320, 258 + 96), "tablet": (343, 260 + 96)}
+VISER_BAR_PX = 96
+
+
+def _arm_and_targets() -> np.ndarray:
+    """The forearm (hand end and elbow end, 0.3 m apart) at each seat, aimed at the row,
+    and each target's left, right and top."""
+    from sim.scene import SEATS, slot_positions
+
+    slots = slot_positions()
+    side, up = np.array([0.05, 0.0, 0.0]), np.array([0.0, 0.0, 0.22])
+    points = [slots - side, slots + side, slots + up]
+    for seat in SEATS:
+        hand = np.asarray(seat, dtype=float)
+        fwd = slots.mean(axis=0) - hand
+        fwd /= np.linalg.norm(fwd)
+        points.append(np.stack([hand, hand - 0.3 * fwd]))
+    return np.concatenate(points)
+
+
+@pytest.mark.parametrize("size", list(EMBEDDED))
+@pytest.mark.parametrize("preset", list(vv.CAMERA_PRESETS))
+def test_every_preset_frames_the_arm_and_the_whole_row_in_the_embedded_view(
+    preset: str, size: str
+) -> None:
+    """Projected through the preset's camera, the arm at every seat and every target lie
+    inside the part of the image that the console shows: in from the sides and the top,
+    and above Viser's bottom bar."""
+    w, h = EMBEDDED[size]
+    pos, at = vv.CAMERA_PRESETS[preset]
+    q = vv.project(pos, at, _arm_and_targets(), aspect=w / h)
+    bottom = -1.0 + 2.0 * VISER_BAR_PX / h  # the bar's top edge in device coordinates
+    assert (q[:, 2] > 0).all(), "behind the camera"
+    x, y = q[:, 0], q[:, 1]
+    assert (np.abs(x) < 0.9).all(), f"cut off at a side: x {x.min():.2f}…{x.max():.2f}"
+    assert (y < 0.9).all(), f"cut off at the top: y max {y.max():.2f}"
+    assert (y > bottom + 0.05).all(), f"under the bar: y min {y.min():.2f}"
+    # Not a speck: the scene spans a good part of the image.
+    assert np.ptp(q[:, 0]) > 0.4, f"too far away: x span {np.ptp(q[:, 0]):.2f}"
+
+
+def test_project_matches_a_camera_looking_along_y() -> None:
+    q = vv.project((0, 0, 0), (0, 1, 0), np.array([[0, 2, 0], [1, 1, 0], [0, 1, 1]]), fov_deg=90)
+    assert np.allclose(q, [[0, 0, 2], [1, 0, 1], [0, 1, 1]])
+
+
+def test_viser_software_rendering_toast_is_closed_for_each_client() -> None:
+    from viser._messages import RemoveNotificationMessage
+
+    sent: list[object] = []
+    callbacks: list[object] = []
+
+    class Conn:
+        def queue_message(self, msg: object) -> None:
+            sent.append(msg)
+
+    class Client:
+        _websock_connection = Conn()
+
+    class Server:
+        def on_client_connect(self, cb: object) -> object:
+            callbacks.append(cb)
+            return cb
+
+    vv.hide_software_webgl_toast(Server())
+    assert len(callbacks) == 1
+    callbacks[0](Client())  # type: ignore[operator]
+    assert len(sent) == 1 and isinstance(sent[0], RemoveNotificationMessage)
+    assert sent[0].uuid == "webgl-software-rendering"
