@@ -20,7 +20,7 @@ import logging
 from collections.abc import Callable, Coroutine
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, FastAPI, HTTPException
+from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import PlainTextResponse
 from fastapi.routing import APIRoute
@@ -151,6 +151,39 @@ def update_participant(
     return study.update_participant(pid, body)
 
 
+async def _recording_problem(request: Request, without_recording: bool) -> str | None:
+    """Why the session could not be recorded now (a test write into the recordings
+    folder), or None; a 409 when it cannot and ``without_recording`` is not set."""
+    rec: Any = getattr(request.app.state, "recording", None)
+    problem = None if rec is None else await run_in_threadpool(rec.probe)
+    if problem is not None and not without_recording:
+        raise Conflict(
+            f"the session cannot be recorded: {problem}. Fix the recordings folder, or "
+            "start the session without recording (without_recording: true)"
+        )
+    return problem
+
+
+async def _note_unrecorded(
+    request: Request, study: StudyService, sid: int, problem: str | None
+) -> None:
+    """A session started without recording: audited, and on the session's record."""
+    if problem is None:
+        return
+    user = current_user(request)
+    auth: Any = getattr(request.app.state, "auth", None)
+    if auth is not None:
+        await run_in_threadpool(
+            auth.audit.write,
+            "session.start_unrecorded",
+            user.username,
+            session_id=sid,
+            reason=problem,
+        )
+    study.record("recording", {"state": "not_recorded", "reason": problem, "by": user.username})
+    log.warning("session %s started without recording by %s: %s", sid, user.username, problem)
+
+
 @router.post("/sessions", response_model=schemas.SessionDetail, status_code=201)
 async def start_session(
     body: schemas.SessionStart, study: StudyDep, request: Request
@@ -166,30 +199,10 @@ async def start_session(
     p = await run_in_threadpool(study.participant, body.participant_id)
     if p.next_session is None:
         raise Conflict(f"participant {p.code} has no scheduled session left")
-    rec: Any = getattr(request.app.state, "recording", None)
-    problem = None if rec is None else await run_in_threadpool(rec.probe)
-    if problem is not None and not body.without_recording:
-        raise Conflict(
-            f"the session cannot be recorded: {problem}. Fix the recordings folder, or "
-            "start the session without recording (without_recording: true)"
-        )
+    problem = await _recording_problem(request, body.without_recording)
     await _switch_mode(request, p.next_session.mode)
     out = await run_in_threadpool(study.start_next, body.participant_id)
-    if problem is not None:
-        user = current_user(request)
-        auth: Any = getattr(request.app.state, "auth", None)
-        if auth is not None:
-            await run_in_threadpool(
-                auth.audit.write,
-                "session.start_unrecorded",
-                user.username,
-                session_id=out.id,
-                reason=problem,
-            )
-        study.record("recording", {"state": "not_recorded", "reason": problem, "by": user.username})
-        log.warning(
-            "session %s started without recording by %s: %s", out.id, user.username, problem
-        )
+    await _note_unrecorded(request, study, out.id, problem)
     return out
 
 
@@ -237,12 +250,22 @@ def counting_error_note(
 
 
 @router.post("/sessions/{sid}/resume", response_model=schemas.SessionDetail)
-async def resume(sid: DbId, study: StudyDep, request: Request) -> schemas.SessionDetail:
+async def resume(
+    sid: DbId,
+    study: StudyDep,
+    request: Request,
+    without_recording: Annotated[bool, Query()] = False,
+) -> schemas.SessionDetail:
+    """Resume an interrupted session (a new recording file); refused like a start while
+    recording cannot work, unless ``?without_recording=true`` (audited)."""
     s = await run_in_threadpool(study.session, sid, events=False)
     if s.status != "interrupted":
         raise Conflict(f"session {sid} is {s.status}; only interrupted ones resume")
+    problem = await _recording_problem(request, without_recording)
     await _switch_mode(request, s.mode)
-    return await run_in_threadpool(study.resume, sid)
+    out = await run_in_threadpool(study.resume, sid)
+    await _note_unrecorded(request, study, sid, problem)
+    return out
 
 
 @router.post("/sessions/{sid}/redo", response_model=schemas.SessionDetail, status_code=201)

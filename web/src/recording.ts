@@ -53,6 +53,13 @@ export class RecordToggle {
     this.button.setAttribute("aria-pressed", String(s.free_run));
     setText(this.button, s.free_run ? "Recording runs ●" : "Record runs");
     this.status.dataset["recording"] = String(s.recording);
+    const error = s.error ?? null;
+    if (!s.recording && error !== null) {
+      // a file that could not be made or failed (a full disk): say so, do not look idle
+      this.status.classList.add("error");
+      setText(this.status, `NOT RECORDING: ${error}`);
+      return;
+    }
     setText(
       this.status,
       s.recording
