@@ -123,6 +123,24 @@ def test_the_console_page_toggles_recording(page: Any, served: StudyServed, tmp_
         assert make_reader(f).get_summary() is not None  # a complete file
 
 
+def test_the_console_page_says_when_a_recording_cannot_be_made(
+    page: Any, web_dist: Path, tmp_path: Path
+) -> None:
+    """A recordings path that cannot hold files: the toggle is refused, and the status
+    says NOT RECORDING with the reason rather than looking idle."""
+    from playwright.sync_api import expect
+
+    (tmp_path / "rec").write_text("not a folder")
+    with study_served(web_dist, tmp_path / "console.db", recordings_dir=tmp_path / "rec") as s:
+        sign_in(page, s.url, "olga", "/")
+        status = page.get_by_test_id("record-status")
+        expect(status).to_have_text("not recording", timeout=TIMEOUT_MS)
+        page.get_by_test_id("record-toggle").click()
+        expect(status).to_contain_text("not changed: ", timeout=TIMEOUT_MS)
+        page.reload()
+        expect(status).to_contain_text("NOT RECORDING: ", timeout=TIMEOUT_MS)
+
+
 def test_a_replay_in_the_console_is_marked_as_one(
     page: Any, web_dist: Path, tmp_path: Path
 ) -> None:
