@@ -434,3 +434,37 @@ def test_participants_are_edited_and_the_schedule_names_the_objects(
     )
     assert sorted(first["near_row"]) == ["bottle", "box", "mug"]
     expect(tid(page, "schedule-legend")).to_contain_text("N1, N2, N3")
+
+
+def test_schedule_rows_stay_one_line_at_1280x720(
+    browser: Any, served: StudyServed, artifacts: Path
+) -> None:
+    """Each schedule row is one line tall at a laptop's size: the near row's object names
+    stay on one line instead of wrapping to three, and no cell spills out of the panel."""
+    from playwright.sync_api import expect
+
+    api = served.api()
+    pid = api.post("/api/participants", json={"code": "P01"}).json()["id"]
+    # Done sessions carry a time and their Redo and Detail buttons: the widest rows.
+    for marks in (6, 6, 2):
+        sid = api.post("/api/sessions", json={"participant_id": pid}).json()["id"]
+        for _ in range(marks):
+            api.post(f"/api/sessions/{sid}/mark")
+        api.post(f"/api/sessions/{sid}/stop")
+    ctx = browser.new_context(viewport={"width": 1280, "height": 720}, device_scale_factor=1)
+    try:
+        page = ctx.new_page()
+        sign_in(page, served.url, "clara", f"/dashboard.html?participant={pid}")
+        rows = tid(page, "schedule-body").locator("tr")
+        expect(rows).to_have_count(24, timeout=TIMEOUT_MS)
+        page.screenshot(path=str(artifacts / "dashboard-schedule-1280x720.png"), full_page=True)
+        heights = rows.evaluate_all("rows => rows.map(r => r.getBoundingClientRect().height)")
+        assert max(heights) <= 36, f"schedule rows up to {max(heights):.0f} px tall"
+        layout = tid(page, "session-row-0").get_by_test_id("session-layout")
+        line = layout.evaluate("e => parseFloat(getComputedStyle(e).lineHeight) || 20")
+        assert layout.bounding_box()["height"] < 2 * line + 8, "the object names wrap"
+        panel = tid(page, "schedule").bounding_box()
+        table = tid(page, "schedule-table").bounding_box()
+        assert table["x"] + table["width"] <= panel["x"] + panel["width"] + 0.5, (table, panel)
+    finally:
+        ctx.close()
