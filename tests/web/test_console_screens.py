@@ -254,9 +254,12 @@ def test_the_3d_view_is_in_view_without_scrolling(
     assert box["height"] >= 200 and box["width"] >= 300, box  # a view, not a thumbnail
     frame = tid(page, "viser-frame").bounding_box()
     assert frame["y"] == box["y"] and frame["height"] >= box["height"] + 90, (frame, box)
-    assert page.evaluate(
-        "getComputedStyle(document.querySelector('[data-testid=viser-box]')).overflow"
-    ) == "hidden"
+    assert (
+        page.evaluate(
+            "getComputedStyle(document.querySelector('[data-testid=viser-box]')).overflow"
+        )
+        == "hidden"
+    )
 
 
 def test_emergency_stop_holds_everything_until_rearmed(
@@ -499,3 +502,81 @@ def test_the_page_says_when_an_absent_holders_lease_was_released(
     expect(note).to_be_visible(timeout=TIMEOUT_MS)
     expect(note).to_contain_text("op2's control lease was released: no control connection")
     assert served.auth.audit.entries(limit=5, action="lease.expire")[0].username == "op2"
+
+
+#: What each term on the console page is, in a clinician's words with its unit: the
+#: element whose tooltip says it, and words the tooltip must contain.
+EXPLAINED = {
+    "predicted-prob-label": ("chance", "0 to 1"),
+    "class-bars-caption": ("each object", "0 to 1", "before calibration"),
+    "value-p-calibrated": ("chance", "0 to 1"),
+    "value-theta": ("threshold", "0 to 1", "by itself"),
+    "value-entropy": ("nats", "less sure"),
+    "value-mi": ("nats", "disagree"),
+    "value-data-uncertainty": ("σ²", "variance", "image"),
+    "latency-infer": ("recognizer", "milliseconds"),
+    "latency-total": ("control-loop", "milliseconds"),
+    "frame-age": ("camera image", "milliseconds"),
+    "overruns": ("longer than",),
+}
+
+
+def test_every_number_says_what_it_is_and_its_unit(
+    page: Any, base_url: str, served: Served
+) -> None:
+    """p̂, p*, θ, σ², nats, infer/tick ms, frame age, overruns and the wrist's 0°: each has a
+    tooltip in plain words with its unit, and the help lists them all."""
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    for testid, words in EXPLAINED.items():
+        el = tid(page, testid)
+        # The element's own tooltip and its label's (a number sits inside its label).
+        title = el.evaluate("e => [e.title, e.parentElement?.title ?? ''].join(' | ')")
+        missing = [w for w in words if w not in title]
+        assert missing == [], f"{testid}: tooltip {title!r} lacks {missing}"
+    zero = page.locator("#h-status small")
+    expect(zero).to_have_attribute("title", re.compile(r"degrees.*straight down"))
+    tid(page, "help-open").click()
+    glossary = tid(page, "glossary")
+    expect(glossary).to_be_visible()
+    for term in ("p̂", "p*", "θ", "nats", "σ²", "ms", "frame age", "overruns", "0°"):
+        expect(glossary.locator(f'tr[data-term="{term}"]')).to_have_count(1)
+    expect(glossary).to_contain_text("milliseconds")
+    expect(glossary).to_contain_text("0 to 1")
+
+
+def test_a_degraded_loop_says_what_to_do_and_overruns_show_a_recent_count(
+    sized: Any, served: Served, artifacts: Path
+) -> None:
+    """The red health line names the remedy, not only the symptom, and the longer line
+    still leaves the controls on a 1280×720 screen; beside the overruns total, how many
+    there were in the last 10 s (the total only grows)."""
+    import json
+
+    from playwright.sync_api import expect
+
+    def degraded(route: Any) -> None:
+        body = route.fetch().json()
+        body["status"] = "degraded"
+        body["warnings"] = [
+            "control loop at 21.0 Hz, below 27.0 Hz (90% of 30 Hz)",
+            "30% of recent ticks overran their period (more than 10%)",
+        ]
+        route.fulfill(status=200, content_type="application/json", body=json.dumps(body))
+
+    page = sized(LAPTOP)
+    page.route("**/api/health", degraded)
+    browser_login(page, served.url, served.token)
+    open_console(page, served.url)
+    health = tid(page, "health")
+    expect(health).to_have_attribute("data-status", "degraded", timeout=TIMEOUT_MS)
+    expect(health).to_contain_text("below 27.0 Hz")
+    expect(health).to_contain_text("close other programs")
+    expect(health).to_contain_text("--rate")
+    assert health.inner_text().count("close other programs") == 1  # one remedy, two symptoms
+    expect(tid(page, "overruns-recent")).to_have_text(re.compile(r"^\d+ in 10 s$"))
+    page.screenshot(path=str(artifacts / "console-1280x720-degraded.png"))
+    outside = {t: box for t in OPERATOR_VIEW for ok, box in [in_view(page, t)] if not ok}
+    assert outside == {}, f"with the degraded line, off screen at 1280×720: {outside}"
+    page.unroute_all(behavior="ignoreErrors")  # a poll in flight ends with the page

@@ -59,6 +59,8 @@ export class ConsoleView {
   private readonly faults = byTestId("faults");
   private readonly age = byTestId("telemetry-age");
   private readonly overruns = byTestId("overruns");
+  private readonly overrunsRecent = byTestId("overruns-recent");
+  private readonly overrunWindow = new RecentCount(10_000);
   private readonly activity = byTestId("activity");
   private readonly meta = byTestId("prediction-meta");
   private barRows: { row: HTMLElement; fill: HTMLElement; value: HTMLElement }[] = [];
@@ -116,8 +118,12 @@ export class ConsoleView {
     const frameAge = m.frameAgeS === null ? null : m.frameAgeS * 1000;
     setText(this.frameAge, frameAge === null ? "–" : frameAge.toFixed(0));
     setText(this.age, ageMs === null ? "–" : ageMs.toFixed(0));
+    // The total only grows; what matters is whether steps overrun now.
+    const recent = this.overrunWindow.add(performance.now(), m.overruns);
     setText(this.overruns, String(m.overruns));
-    setData(this.overruns, "nonzero", String(m.overruns > 0));
+    setText(this.overrunsRecent, `${recent} in 10 s`);
+    setData(this.overruns, "nonzero", String(recent > 0));
+    setData(this.overrunsRecent, "nonzero", String(recent > 0));
     setText(this.faults, m.faults.join(", "));
     setText(this.activity, m.activity === null ? "" : `simulated user: ${m.activity}`);
     const parts = [m.model === null ? "no estimate yet" : `model ${m.model.toUpperCase()}`];
@@ -169,5 +175,20 @@ export class RateMeter {
   hz(now: number): number | null {
     while (this.times.length > 0 && this.times[0]! < now - 1000) this.times.shift();
     return this.times.length < 2 ? null : this.times.length;
+  }
+}
+
+/** How much a growing counter rose over the last `windowMs`. */
+export class RecentCount {
+  private readonly samples: [number, number][] = [];
+
+  constructor(private readonly windowMs: number) {}
+
+  add(now: number, total: number): number {
+    this.samples.push([now, total]);
+    // Keep one sample at or before the window's start, so the rise covers the window.
+    while (this.samples.length > 1 && this.samples[1]![0] <= now - this.windowMs) this.samples.shift();
+    const first = this.samples[0]!;
+    return Math.max(0, total - first[1]);
   }
 }

@@ -106,6 +106,21 @@ class ViserFrame {
   }
 }
 
+/** What an operator can do about each health warning (the server names the symptom). */
+function healthAdvice(why: string[]): string[] {
+  const todo = new Set<string>();
+  for (const w of why) {
+    if (/control loop at .* Hz, below|overran their period/.test(w)) {
+      todo.add("the computer is too busy: close other programs, or restart the console at a lower rate (grasp serve --rate 20)");
+    } else if (/^camera at /.test(w)) {
+      todo.add("check the camera's cable and light; a covered or unplugged camera sends no frames");
+    } else if (/^not recording: /.test(w)) {
+      todo.add("free disk space or fix the recordings folder's permissions, then start recording again");
+    }
+  }
+  return [...todo];
+}
+
 /** Server refusals in the operator's words (the server speaks to API clients too). */
 function controlError(error: string): string {
   const lease = /^refused: (.+) holds the control lease/.exec(error);
@@ -433,8 +448,12 @@ function main(me: Me | null): void {
         // Degraded also when the loop, its overruns or the camera fall below their
         // configured values (h.warnings), not only on device faults.
         const why = [...h.faults, ...(h.warnings ?? [])];
-        setText(healthEl, `${h.status} · ${h.devices}${why.length > 0 ? ` · ${why.join(", ")}` : ""}`);
-        healthEl.title = why.join("\n");
+        const todo = healthAdvice(why);
+        setText(
+          healthEl,
+          `${h.status} · ${h.devices}${why.length > 0 ? ` · ${why.join(", ")}` : ""}${todo.length > 0 ? ` — ${todo.join("; ")}` : ""}`,
+        );
+        healthEl.title = [...why, ...todo].join("\n");
       })
       .catch(() => {
         setData(healthEl, "status", "unreachable");
