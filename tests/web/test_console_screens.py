@@ -575,8 +575,14 @@ def test_a_degraded_loop_says_what_to_do_and_overruns_show_a_recent_count(
     expect(health).to_contain_text("close other programs")
     expect(health).to_contain_text("--rate")
     assert health.inner_text().count("close other programs") == 1  # one remedy, two symptoms
+    # One line however long (the tooltip has it all): the top bar keeps its height.
+    box = health.bounding_box()
+    line = health.evaluate("e => parseFloat(getComputedStyle(e).lineHeight) || 18")
+    assert box["height"] < 1.6 * line, box
+    expect(health).to_have_attribute("title", re.compile("close other programs"))
     expect(tid(page, "overruns-recent")).to_have_text(re.compile(r"^\d+ in 10 s$"))
     page.screenshot(path=str(artifacts / "console-1280x720-degraded.png"))
-    outside = {t: box for t in OPERATOR_VIEW for ok, box in [in_view(page, t)] if not ok}
+    wanted = (*OPERATOR_VIEW, "viser-box")
+    outside = {t: box for t in wanted for ok, box in [in_view(page, t)] if not ok}
     assert outside == {}, f"with the degraded line, off screen at 1280×720: {outside}"
     page.unroute_all(behavior="ignoreErrors")  # a poll in flight ends with the page

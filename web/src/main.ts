@@ -449,9 +449,10 @@ function main(me: Me | null): void {
         // configured values (h.warnings), not only on device faults.
         const why = [...h.faults, ...(h.warnings ?? [])];
         const todo = healthAdvice(why);
+        // One line (the whole text is the tooltip): what to do first, then why.
         setText(
           healthEl,
-          `${h.status} · ${h.devices}${why.length > 0 ? ` · ${why.join(", ")}` : ""}${todo.length > 0 ? ` — ${todo.join("; ")}` : ""}`,
+          `${h.status} · ${h.devices}${todo.length > 0 ? ` · ${todo.join("; ")}` : ""}${why.length > 0 ? ` · ${why.join(", ")}` : ""}`,
         );
         healthEl.title = [...why, ...todo].join("\n");
       })
