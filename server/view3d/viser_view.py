@@ -98,7 +98,6 @@ def project(
     return np.stack([(d @ right) / (depth * t * aspect), (d @ up) / (depth * t), depth], axis=1)
 
 
-
 def forearm_frame(forward: np.ndarray, roll_deg: float = 0.0) -> np.ndarray:
     """3×3 rotation with columns forward, left, up for a forearm looking along
     ``forward``, rolled by ``roll_deg`` about it."""
