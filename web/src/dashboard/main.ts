@@ -337,8 +337,14 @@ class Dashboard {
     );
   }
 
+  /** Bumped by every select(): an answer to an older one (a refresh started before the
+   * user clicked another participant) is dropped instead of overwriting the newer choice. */
+  private selectSeq = 0;
+
   private async select(id: number): Promise<void> {
+    const seq = ++this.selectSeq;
     const p = await api.participant(id);
+    if (seq !== this.selectSeq) return;
     this.selected = p;
     const i = this.participants.findIndex((x) => x.id === id);
     if (i >= 0) this.participants[i] = p;
@@ -347,7 +353,9 @@ class Dashboard {
     window.history.replaceState(null, "", url);
     const prog = progress(p.schedule);
     if (prog.running !== null) {
-      this.running = this.running?.id === prog.running.id && this.running.status === "running" ? this.running : await api.session(prog.running.id);
+      const running = this.running?.id === prog.running.id && this.running.status === "running" ? this.running : await api.session(prog.running.id);
+      if (seq !== this.selectSeq) return;
+      this.running = running;
     } else if (this.running !== null && this.running.participant_id === id && this.running.status === "running") {
       this.running = null;
     }
