@@ -10,7 +10,7 @@ EfficientNet-Lite0, see ``models.backbone.weights.ARCHS``).
    normalisation its weights were trained with is applied (ImageNet mean/std for imported
    torchvision weights; none for the project's own pretrained backbone). Output: float32
    NCHW, C-contiguous.
-2. **backbone** — the network's feature map + global average pooling, run by one of two
+2. **backbone** — the network's feature map + global average pooling, run by one of three
    runtimes:
 
    - ``"onnx"``: the PyTorch module exported to ONNX once per checkpoint and input size
@@ -18,16 +18,15 @@ EfficientNet-Lite0, see ``models.backbone.weights.ARCHS``).
      optimisations (conv+BN+ReLU6 fusion). The fastest measured path on this CPU — see
      ``docs/backbone.md``;
    - ``"torch"``: PyTorch with batch norms folded into the convolutions, channels-last
-     memory format and ``torch.inference_mode``.
-
+     memory format and ``torch.inference_mode``;
    - ``"onnx-int8"``: the same graph quantized to int8 (:mod:`models.backbone.quantize`,
      cached like the fp32 graph). Its features approximate the fp32 ones (they are not
      within the tolerance below), so it has its own :attr:`Backbone.id` and feature cache;
      a head trained on the fp32 features of the same network still loads on it
      (:attr:`Backbone.network_id`), and docs/backbone.md measures what that costs.
 
-   ``"auto"`` picks ``"onnx"`` when onnxruntime imports, else ``"torch"``. Both give the
-   features of the plain PyTorch module within ``FEATURE_ATOL`` + ``FEATURE_RTOL``·|x|.
+   ``"auto"`` picks ``"onnx"`` when onnxruntime imports, else ``"torch"``. Those two give
+   the features of the plain PyTorch module within ``FEATURE_ATOL`` + ``FEATURE_RTOL``·|x|.
 
 Threads: intra-op parallelism uses ``threads`` threads (default: the CPUs this process may
 run on, at most 4, overridable with ``GRASP_BACKBONE_THREADS``); inter-op parallelism is 1
