@@ -31,6 +31,7 @@ REGISTRARS: tuple[str, ...] = (
     "models.cli.backbone",
     "models.cli.experiment",
     "models.cli.robustness",
+    "models.cli.density",
     "hardware.cli",
     "server.cli.console",
     "server.cli.study",

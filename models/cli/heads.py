@@ -208,16 +208,37 @@ def _calibrate(args: argparse.Namespace) -> int:
     fs = load_feature_set(args.data, args.split, backbone=backbone, extra=config.extra)
     ev = rec.evaluate_split(fs, progress=True)
     correct = ev.target == fs.targets
+    u, raw = ev.uncertainties(), ev.confidence
+    if args.corrupted:
+        import numpy as np
+
+        from models.training.corrupted import corrupted_features
+
+        if config.extra:
+            raise UserError(f"--corrupted: run {args.run} takes extra inputs {config.extra}")
+        xc, _ = corrupted_features(args.data, args.split, backbone, seed=args.seed)
+        evc = rec.evaluate_trials(xc, fs.trials, progress=True)
+        u = np.concatenate([u, evc.uncertainties()])
+        raw = np.concatenate([raw, evc.confidence])
+        correct = np.concatenate([correct, evc.target == fs.targets])
     cal, report = fit_calibrator(
-        ev.uncertainties(),
+        u,
         correct,
-        raw_confidence=ev.confidence,
+        raw_confidence=raw,
         epochs=args.epochs,
         seed=args.seed,
         progress=True,
     )
     save_calibrator(
-        args.run, cal, {**report.to_dict(), "split": args.split, "T": T, "seed": args.seed}
+        args.run,
+        cal,
+        {
+            **report.to_dict(),
+            "split": args.split,
+            "T": T,
+            "seed": args.seed,
+            "corrupted": bool(args.corrupted),
+        },
     )
     print(
         f"wrote {Path(args.run) / 'calibrator.pt'}: {report.n_frames} {args.split} frames, "
@@ -248,6 +269,12 @@ def _register_calibrate(sub: Any) -> None:
     p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
     add_seed(p, help="MC-mask and fitting seed")
     p.add_argument("--epochs", type=positive_int, default=200, help="most epochs")
+    p.add_argument(
+        "--corrupted",
+        action="store_true",
+        help="also fit on a corrupted copy of every frame of the split (one camera "
+        "corruption of sim/corruptions.py per frame at a random severity 1-5)",
+    )
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
     p.set_defaults(func=_calibrate)
 

@@ -68,6 +68,14 @@ def register(subparsers: Any) -> None:
         default=16,
         help="whole trials per test set, the same number per target (0: every trial)",
     )
+    p.add_argument(
+        "--features-cache",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="keep each condition's backbone features in DIR and reuse them on the same "
+        "sample (a later run of other heads or calibrators skips the backbone)",
+    )
     p.add_argument("--T", type=positive_int, default=100, help="Monte-Carlo samples")
     add_seed(p, help="seed of the trial sample, the corruptions and the MC masks")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -130,6 +138,7 @@ def _run(args: argparse.Namespace) -> int:
         cfg,
         progress=not args.no_progress,
         command=command,
+        features_cache=args.features_cache,
     )
     out.mkdir(parents=True, exist_ok=True)
     path = out / RESULT_FILE

@@ -25,8 +25,11 @@ it to the report's table (means over the sets and the severities).
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import math
+import os
 import time
 import zlib
 from collections.abc import Mapping, Sequence
@@ -130,20 +133,31 @@ class RobustnessConfig:
 
 
 def condition_metrics(
-    correct: np.ndarray, p: np.ndarray, thetas: Sequence[float] = THETAS
+    correct: np.ndarray,
+    p: np.ndarray,
+    thetas: Sequence[float] = THETAS,
+    passes: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """The benchmark's numbers for one set of frames (``correct``: bool, ``p``: p̂)."""
+    """The benchmark's numbers for one set of frames (``correct``: bool, ``p``: p̂;
+    ``passes``: within the run's density gate, None: every frame). Autonomy acts on a
+    frame when p̂ ≥ θ and the frame passes the gate; the confident-error and acting rates
+    count those frames, ``acting_of_right@θ`` the share of the right frames that act, and
+    ``gated`` the share the gate holds back."""
     ok = np.asarray(correct, dtype=bool)
     conf = np.asarray(p, dtype=np.float64)
+    gate = np.ones(ok.shape, dtype=bool) if passes is None else np.asarray(passes, dtype=bool)
     out: dict[str, Any] = {"n": int(ok.size)}
     if ok.size == 0:
         return out
     out["accuracy"] = float(ok.mean())
     out["ece"] = float(expected_calibration_error(conf, ok, DEFAULT_N_BINS))
     out["auroc"] = error_auroc(ok, conf)
+    acts_p = np.where(gate, conf, -1.0)  # a gated frame never reaches θ
     for th in thetas:
-        out[f"confident_error@{th:g}"] = confident_error_rate(ok, conf, th)
-        out[f"acting@{th:g}"] = acting_rate(ok, conf, th)
+        out[f"confident_error@{th:g}"] = confident_error_rate(ok, acts_p, th)
+        out[f"acting@{th:g}"] = acting_rate(ok, acts_p, th)
+        out[f"acting_of_right@{th:g}"] = float(np.mean(acts_p[ok] >= th)) if ok.any() else math.nan
+    out["gated"] = float(np.mean(~gate))
     out["mean_p"] = float(conf.mean())
     return out
 
@@ -297,11 +311,14 @@ def run_benchmark(
     backbone: Any = None,
     progress: bool = True,
     command: str = "",
+    features_cache: Path | None = None,
 ) -> dict[str, Any]:
     """Every condition of ``cfg`` through every model; the ``robustness.json`` dict.
 
     ``backbone`` (anything with ``features(rgb_batch)``, e.g. the experiment's) defaults
-    to the shipped backbone at the runs' input size."""
+    to the shipped backbone at the runs' input size. ``features_cache``: a folder that
+    keeps each condition's backbone features (:class:`ConditionFeatures`), so a later
+    run on the same sample (other heads, calibrators or gates) skips the backbone."""
     from tqdm import tqdm
 
     from sim.corruptions import PARAMETERS, corrupt
@@ -323,6 +340,11 @@ def run_benchmark(
 
         backbone = Backbone.load(input_size=input_size)
     _check_backbone(backbone, backbone_id)
+    cache = (
+        ConditionFeatures(Path(features_cache), backbone_id, input_size, cfg)
+        if features_cache is not None
+        else None
+    )
     conditions = [(CLEAN, 0)] + [(c, s) for c in cfg.corruptions for s in cfg.severities]
     results: dict[str, dict[str, dict[str, dict[str, Any]]]] = {n: {} for n in names}
     total = sum(len(s.frames) for s in sets) * len(conditions)
@@ -331,6 +353,11 @@ def run_benchmark(
         for st in sets:
             split_key = zlib.crc32(st.split.encode())
             for name, severity in conditions:
+                hit = None if cache is None else cache.load(st, name, severity)
+                if hit is not None:
+                    bar.update(len(st.frames))
+                    _score(results, names, recs, st, name, severity, hit, cfg)
+                    continue
                 feats = []
                 for a in range(0, len(st.frames), cfg.batch):
                     batch = st.frames[a : a + cfg.batch]
@@ -345,14 +372,9 @@ def run_benchmark(
                     feats.append(np.asarray(backbone.features(batch), dtype=np.float32))
                     bar.update(len(batch))
                 x = np.concatenate(feats, axis=0)
-                for model, rec in zip(names, recs, strict=True):
-                    ev = rec.evaluate_trials(x, st.trials)
-                    ok = ev.target == st.targets
-                    p = np.asarray(ev.p_calibrated, dtype=np.float64)
-                    results[model].setdefault(st.name, {}).setdefault(name, {})[str(severity)] = {
-                        "all": condition_metrics(ok, p, cfg.thetas),
-                        "evident": condition_metrics(ok[st.evident], p[st.evident], cfg.thetas),
-                    }
+                if cache is not None:
+                    cache.save(st, name, severity, x)
+                _score(results, names, recs, st, name, severity, x, cfg)
     finally:
         bar.close()
     seconds = time.perf_counter() - t0
@@ -379,6 +401,77 @@ def run_benchmark(
         "summary": summarize_results(results, cfg.severities, corruptions=cfg.corruptions),
         "seconds": round(seconds, 1),
     }
+
+
+def _score(
+    results: dict[str, Any],
+    names: Sequence[str],
+    recs: Sequence[Any],
+    st: _Set,
+    name: str,
+    severity: int,
+    x: np.ndarray,
+    cfg: RobustnessConfig,
+) -> None:
+    for model, rec in zip(names, recs, strict=True):
+        ev = rec.evaluate_trials(x, st.trials)
+        ok = ev.target == st.targets
+        p = np.asarray(ev.p_calibrated, dtype=np.float64)
+        g = ev.in_distribution if ev.in_distribution is not None else np.ones(ok.shape, bool)
+        ev_ = st.evident
+        results[model].setdefault(st.name, {}).setdefault(name, {})[str(severity)] = {
+            "all": condition_metrics(ok, p, cfg.thetas, g),
+            "evident": condition_metrics(ok[ev_], p[ev_], cfg.thetas, g[ev_]),
+        }
+
+
+class ConditionFeatures:
+    """Backbone features of the benchmark's conditions on disk, one ``.npy`` per test
+    set, corruption and severity, in a folder named for what decides them: the backbone
+    and its input size, the benchmark seed and the frame sample. A file is used only
+    when its sidecar names the same split frames (their numbers), else recomputed."""
+
+    def __init__(
+        self, root: Path, backbone_id: str | None, input_size: int, cfg: RobustnessConfig
+    ) -> None:
+        tail = "all" if cfg.tail_frames is None else f"tail{cfg.tail_frames}"
+        trials = "every" if cfg.trials is None else str(cfg.trials)
+        self.dir = (
+            Path(root) / f"{backbone_id}-{input_size}" / f"seed{cfg.seed}-trials{trials}-{tail}"
+        )
+
+    def _paths(self, st: _Set, name: str, severity: int) -> tuple[Path, Path]:
+        stem = f"{st.split}-{name}-{severity}"
+        return self.dir / f"{stem}.npy", self.dir / f"{stem}.json"
+
+    @staticmethod
+    def _key(st: _Set) -> str:
+        return hashlib.sha256(np.ascontiguousarray(st.frame_ids).tobytes()).hexdigest()
+
+    def load(self, st: _Set, name: str, severity: int) -> np.ndarray | None:
+        npy, meta = self._paths(st, name, severity)
+        if not (npy.is_file() and meta.is_file()):
+            return None
+        try:
+            info = json.loads(meta.read_text())
+            x = np.load(npy)
+        except (OSError, ValueError) as e:
+            log.warning("ignoring unreadable condition features %s (%s)", npy, e)
+            return None
+        if info.get("frames") != self._key(st) or x.shape[0] != len(st.frames):
+            log.info("condition features %s are for other frames; recomputing", npy)
+            return None
+        return np.asarray(x, dtype=np.float32)
+
+    def save(self, st: _Set, name: str, severity: int, x: np.ndarray) -> None:
+        from core.atomic import write_json_atomic
+
+        npy, meta = self._paths(st, name, severity)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        tmp = npy.with_name(npy.name + ".partial.npy")
+        np.save(tmp, np.asarray(x, dtype=np.float32))
+        os.replace(tmp, npy)
+        write_json_atomic(meta, {"frames": self._key(st), "n": len(st.frames)})
 
 
 # ------------------------------------------------------------------------ the summary
@@ -459,7 +552,9 @@ def format_table(summary: Mapping[str, Any]) -> str:
     thetas = summary.get("thetas") or list(THETAS)
     cols = ["accuracy", "ece", "auroc"]
     cols += [f"confident_error@{t:g}" for t in thetas] + [f"acting@{t:g}" for t in thetas]
+    cols += [f"acting_of_right@{thetas[0]:g}", "gated"]
     heads = ["acc", "ECE", "AUROC"] + [f"CE@{t:g}" for t in thetas] + [f"act@{t:g}" for t in thetas]
+    heads += [f"actR@{thetas[0]:g}", "gated"]
     lines = []
     for model, rows in (summary.get("models") or {}).items():
         lines.append(

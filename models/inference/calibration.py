@@ -78,6 +78,14 @@ class FastCalibrator:
         return out
 
 
+def cap_at_head(p_calibrated: np.ndarray | float, max_p: np.ndarray | float) -> np.ndarray:
+    """The calibrated probability, never above the head's own max p*: the network was
+    fitted on the uncertainties of other images, and on an image unlike them it can say
+    0.82 where the head itself gives its answer 0.55."""
+    out: np.ndarray = np.minimum(np.asarray(p_calibrated, dtype=np.float64), max_p)
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class CalibrationReport:
     n_frames: int

@@ -7,7 +7,9 @@ A run folder holds
 * ``head.pt`` — ``{"kind", "num_classes", "in_dim", "state_dict"}`` (torch.save, loaded
   with ``weights_only=True``);
 * ``calibrator.pt`` — the calibration network (after ``grasp calibrate``), same wrapping;
-* ``metrics.json`` — training / calibration metrics.
+* ``metrics.json`` — training / calibration metrics;
+* ``density.npz`` — optional, the feature-density gate (``grasp density``,
+  :mod:`models.inference.density`).
 
 Every file is written atomically. Loading checks each file against the config and against
 what the caller expects; any mismatch or unreadable file raises :class:`CheckpointError`
@@ -27,6 +29,7 @@ import torch
 from core.atomic import write_bytes_atomic, write_json_atomic
 from core.errors import UserError
 from models.inference.calibration import Calibrator
+from models.inference.density import DENSITY_FILE, FeatureDensity, load_density
 from models.inference.heads import Head, HeadSpec, build_head
 
 FORMAT_VERSION = 1
@@ -107,6 +110,7 @@ class Run:
     head: Head
     calibrator: Calibrator | None = None
     metrics: dict[str, Any] = field(default_factory=dict)
+    density: FeatureDensity | None = None
 
 
 def _to_bytes(obj: dict[str, Any]) -> bytes:
@@ -245,7 +249,21 @@ def load_run(
         )
     metrics_path = run_dir / METRICS_FILE
     metrics = _read_json(metrics_path) if metrics_path.exists() else {}
-    return Run(dir=run_dir, config=config, head=head, calibrator=cal, metrics=metrics)
+    density: FeatureDensity | None = None
+    density_path = run_dir / DENSITY_FILE
+    if density_path.exists():
+        try:
+            density = load_density(density_path)
+        except ValueError as e:
+            raise CheckpointError(f"{e}; refit it with grasp density --run {run_dir}") from e
+        if density.dim != config.feature_dim:
+            raise CheckpointError(
+                f"{density_path} is a density of {density.dim} features; the head takes "
+                f"{config.feature_dim} backbone features"
+            )
+    return Run(
+        dir=run_dir, config=config, head=head, calibrator=cal, metrics=metrics, density=density
+    )
 
 
 def _load_state(module: torch.nn.Module, state: Any, path: Path) -> None:

@@ -17,6 +17,11 @@ class Estimate:
     argmax. ``entropy`` is eq. (8), ``mutual_info`` eq. (9), ``data_uncertainty`` the mean
     σ² of the aleatoric head over T. ``p_calibrated`` is the calibration network's
     probability that ``target`` is correct (max softmax for the baselines).
+    ``p_calibrated`` never exceeds max p* (the head's own probability of ``target``).
+    ``feature_distance`` is the backbone features' distance to the training features
+    (``models.inference.density``; NaN for a run without a density) and
+    ``in_distribution`` says whether it is within the run's density gate: when False,
+    autonomy does not act on the frame whatever ``p_calibrated`` says.
     ``latency_ms`` times each stage (preprocess, backbone, head, calibration, total).
     ``trial`` numbers the reach (the ``reset()``) whose dropout masks made it and
     ``trial_step`` is the frame's position in it (0: the first frame after ``reset()``),
@@ -35,6 +40,8 @@ class Estimate:
     latency_ms: dict[str, float] = field(default_factory=dict)
     trial: int = 0
     trial_step: int = 0
+    feature_distance: float = float("nan")
+    in_distribution: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

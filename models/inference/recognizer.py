@@ -9,7 +9,12 @@ by ``grasp train`` (and ``grasp calibrate``). Per frame:
    from ``reset()`` to the next ``reset()``; the baselines one deterministic pass;
 3. p* (eq. 7), entropy (eq. 8), mutual information (eq. 9), data uncertainty (mean σ²);
 4. calibration network → ``p_calibrated`` (baselines: max softmax; a Bayesian run that has
-   not been calibrated yet also falls back to max p*, with a warning).
+   not been calibrated yet also falls back to max p*, with a warning), capped at max p*:
+   the calibrated probability that ``target`` is right is never above the head's own
+   probability of it (a network fitted on other images can otherwise say 0.82 where the
+   head says 0.55);
+5. with a ``density.npz`` in the run: the feature distance of the backbone features to
+   the training features and whether it is within the gate (``in_distribution``).
 
 Masks are seeded with ``(seed, trial index)``, where the trial index counts ``reset()``
 calls (the first trial is 0; a ``step`` before any ``reset`` starts trial 0). Offline
@@ -32,7 +37,7 @@ from tqdm import tqdm
 
 from core.errors import UserError
 from core.frame import Frame
-from models.inference.calibration import FastCalibrator
+from models.inference.calibration import FastCalibrator, cap_at_head
 from models.inference.checkpoint import CheckpointError, Run, load_run
 from models.inference.estimate import Estimate
 from models.inference.feature_set import FeatureSet, extra_from_meta
@@ -68,6 +73,9 @@ class SplitEvaluation:
     mutual_info: np.ndarray
     data_uncertainty: np.ndarray
     p_calibrated: np.ndarray
+    #: (N,) feature distance (NaN without a density) and whether it is within the gate
+    feature_distance: np.ndarray | None = None
+    in_distribution: np.ndarray | None = None
 
     def uncertainties(self) -> np.ndarray:
         """(N, 3) calibrator inputs: entropy, mutual information, data uncertainty."""
@@ -97,6 +105,7 @@ class BayesianRecognizer:
         self.backbone = backbone
         self.sampler = MCSampler(run.head, T=T, seed=seed)
         self.calibrator = FastCalibrator(run.calibrator) if run.calibrator is not None else None
+        self.density = run.density
         if self.config.head.bayesian and self.calibrator is None and warn_uncalibrated:
             log.warning(
                 "run %s has no calibrator; p_calibrated falls back to max p* "
@@ -174,6 +183,7 @@ class BayesianRecognizer:
         m = summarize(sample_probs, logvar)
         tc = time.perf_counter()
         p_cal = float(self._calibrate(m)[()])
+        distance, familiar = self._gate(x[: self.config.feature_dim])
         te = time.perf_counter()
         lat = dict(latency or {})
         lat["head"] = (tc - th) * 1e3
@@ -197,6 +207,8 @@ class BayesianRecognizer:
             latency_ms=lat,
             trial=self._trial - 1,
             trial_step=step,
+            feature_distance=float(distance[()]),
+            in_distribution=bool(familiar[()]),
         )
 
     # ------------------------------------------------------------ offline evaluation
@@ -226,6 +238,7 @@ class BayesianRecognizer:
         self._started = False
         if np.isnan(ent).any():
             raise ValueError(f"{int(np.isnan(ent).sum())} frames belong to no trial")
+        distance, familiar = self._gate(feats[:, : self.config.feature_dim])
         return SplitEvaluation(
             probs=probs,
             target=probs.argmax(axis=1),
@@ -233,6 +246,8 @@ class BayesianRecognizer:
             mutual_info=mi,
             data_uncertainty=du,
             p_calibrated=pc,
+            feature_distance=distance,
+            in_distribution=familiar,
         )
 
     def evaluate_split(self, fs: FeatureSet, *, progress: bool = False) -> SplitEvaluation:
@@ -266,11 +281,19 @@ class BayesianRecognizer:
         return f
 
     def _calibrate(self, m: Measures) -> np.ndarray:
+        top: np.ndarray = m.probs.max(axis=-1)
         if self.config.head.bayesian and self.calibrator is not None:
             u = np.stack([m.entropy, m.mutual_info, m.data_uncertainty], axis=-1)
-            return self.calibrator(u)
-        out: np.ndarray = m.probs.max(axis=-1)
-        return out
+            return cap_at_head(self.calibrator(u), top)
+        return top
+
+    def _gate(self, feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Feature distance and in-distribution flag of (..., feature_dim) features."""
+        if self.density is None:
+            shape = np.shape(feats)[:-1]
+            return np.full(shape, np.nan), np.ones(shape, dtype=bool)
+        d = self.density.distance(feats)
+        return d, self.density.passes(d)
 
 
 def _check_frame(rgb: np.ndarray) -> None:

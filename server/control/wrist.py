@@ -21,6 +21,10 @@ Rules:
   predicted with p ≥ θ on n consecutive frames before the unit acts on it (also when
   switching from another target), so one confident wrong frame does not turn the
   wrist. h = 0 and n = 1 are exactly the paper's rule.
+- The density gate: an estimate whose frame looks unlike the training images
+  (``Estimate.in_distribution`` False, ``models.inference.density``) never moves the
+  wrist, whatever its calibrated probability; the state is blocked and the reason says
+  so (:data:`DENSITY_GATE_REASON`).
 - Pure manual control ("manual" mode) is the same unit with θ = 1: it never moves the
   wrist by itself (a calibrated probability of exactly 1.0 does not count either).
 - Heartbeat, per connection: every input event carries the ``source`` it came from
@@ -71,6 +75,9 @@ EVENT_KINDS: tuple[str, ...] = ("keydown", "keyup", "heartbeat", "release_all", 
 
 _ARROW_SIGN: dict[str, float] = {"left": -1.0, "right": 1.0}
 
+#: The autonomy reason when the density gate holds the wrist.
+DENSITY_GATE_REASON = "not acting: the image looks unlike the training images (density gate)"
+
 
 class WristConfigError(UserError, ValueError):
     """A control-unit setting outside its allowed range."""
@@ -108,7 +115,7 @@ class AutonomyState(StrEnum):
     ACTIVE = "active"  # the vision framework is driving the wrist
     HOLDING = "holding"  # below θ (or manual mode): keep the current position
     SUSPENDED = "suspended"  # a manual wrist command is in progress or was recent
-    BLOCKED = "blocked"  # stale frame, unhealthy bus or no estimate
+    BLOCKED = "blocked"  # stale frame, unhealthy bus, no estimate or the density gate
 
 
 @dataclass(frozen=True, slots=True)
@@ -379,6 +386,9 @@ class WristControlUnit:
             return AutonomyStatus(AutonomyState.BLOCKED, None, "no estimate", p, target)
         if self._cfg.mode == "manual":
             return AutonomyStatus(AutonomyState.HOLDING, None, "manual mode (θ = 1)", p, target)
+        if not getattr(estimate, "in_distribution", True):
+            self._streak = None
+            return AutonomyStatus(AutonomyState.BLOCKED, None, DENSITY_GATE_REASON, p, target)
         theta = self._cfg.threshold
         keeping = self._acting_on == target
         floor = theta - self._cfg.hysteresis if keeping else theta

@@ -65,6 +65,8 @@ JSON_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
                 "mutual_info": _num(),
                 "data_uncertainty": _num(),
                 "p_calibrated": _num(),
+                "feature_distance": _num(),
+                "in_distribution": _BOOL,
                 "latency_ms": {"type": "object", "additionalProperties": {"type": "number"}},
             },
             "Recognizer estimate of one new frame",
@@ -234,6 +236,8 @@ def estimate_message(snap: Snapshot) -> dict[str, Any] | None:
         "mutual_info": finite(est.mutual_info),
         "data_uncertainty": finite(est.data_uncertainty),
         "p_calibrated": finite(est.p_calibrated),
+        "feature_distance": finite(getattr(est, "feature_distance", float("nan"))),
+        "in_distribution": bool(getattr(est, "in_distribution", True)),
         "latency_ms": {k: float(v) for k, v in est.latency_ms.items()},
     }
 
@@ -258,6 +262,8 @@ def estimate_from_message(d: dict[str, Any]) -> Estimate:
         latency_ms=dict(d.get("latency_ms") or {}),
         trial=int(d.get("trial", 0)),
         trial_step=int(d.get("trial_step", 0)),
+        feature_distance=f(d.get("feature_distance")),
+        in_distribution=bool(d.get("in_distribution", True)),
     )
 
 

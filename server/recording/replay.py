@@ -146,7 +146,7 @@ class Recalibrator:
     """Recorded estimates with the p̂ of another calibration network (``--calibrator``)."""
 
     def __init__(self, run_dir: Path, recorded_model: str | None) -> None:
-        from models.inference.calibration import FastCalibrator
+        from models.inference.calibration import FastCalibrator, cap_at_head
         from models.inference.checkpoint import CheckpointError, load_run
 
         try:
@@ -162,11 +162,13 @@ class Recalibrator:
                 f"head; this recording's estimates come from {recorded_model}"
             )
         self._cal = FastCalibrator(run.calibrator)
+        self._cap = cap_at_head
         self.model_name = f"{kind}-calibrator"
 
     def __call__(self, old: Estimate) -> Estimate:
         u = np.array([old.entropy, old.mutual_info, old.data_uncertainty], dtype=np.float64)
-        return replace(old, p_calibrated=float(self._cal(u)))
+        p = self._cap(self._cal(u), max(old.probs)) if old.probs else self._cal(u)
+        return replace(old, p_calibrated=float(p))
 
 
 def replay(

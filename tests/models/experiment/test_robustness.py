@@ -39,6 +39,24 @@ def test_condition_metrics_known_answers() -> None:
     assert m["ece"] == pytest.approx((0.6 + 0 + 2 * 0.375) / 5)
     assert m["mean_p"] == pytest.approx(0.63)
     assert condition_metrics(np.zeros(0, bool), np.zeros(0)) == {"n": 0}
+    # of the three right frames one acts at θ 0.8 (0.9) and two at 0.5 (0.9, 0.5)
+    assert m["acting_of_right@0.5"] == pytest.approx(2 / 3)
+    assert m["gated"] == 0.0
+
+
+def test_the_density_gate_keeps_frames_from_acting() -> None:
+    correct = np.array([True, True, False, False, True])
+    p = np.array([0.9, 0.4, 0.85, 0.5, 0.5])
+    passes = np.array([True, True, False, True, False])
+    m = condition_metrics(correct, p, passes=passes)
+    assert m["gated"] == pytest.approx(0.4)
+    assert m["confident_error@0.5"] == pytest.approx(0.2)  # 0.85 is gated, 0.5 is not
+    assert m["confident_error@0.8"] == 0.0
+    assert m["acting@0.5"] == pytest.approx(0.2)  # the right 0.5 is gated
+    assert m["acting_of_right@0.5"] == pytest.approx(1 / 3)
+    # p̂'s own numbers do not depend on the gate
+    plain = condition_metrics(correct, p)
+    assert (m["ece"], m["auroc"], m["mean_p"]) == (plain["ece"], plain["auroc"], plain["mean_p"])
 
 
 def test_trials_are_whole_balanced_and_drawn_by_the_seed() -> None:
@@ -124,9 +142,9 @@ def test_grasp_robustness_on_a_tiny_dataset(tmp_path: Path) -> None:
     generate(data, get_preset("tiny"), seed=0, splits=["clean", "ufbg"], progress=False)
     runs = [str(CHECKPOINT_DIR / "bmlp"), str(CHECKPOINT_DIR / "bgru")]
 
-    def bench(out: Path) -> dict[str, Any]:
+    def bench(out: Path, *extra: str) -> dict[str, Any]:
         argv = ["robustness", "--run", runs[0], "--run", runs[1], "--data", str(data)]
-        argv += ["--out", str(out), "--trials", "1", "--severities", "1,5", "--T", "4"]
+        argv += ["--out", str(out), "--trials", "1", "--severities", "1,5", "--T", "4", *extra]
         assert main([*argv, "--corruptions", "jpeg,occlusion", "--no-progress"]) == 0
         got: dict[str, Any] = json.loads((out / "robustness.json").read_text())
         return got
@@ -139,6 +157,15 @@ def test_grasp_robustness_on_a_tiny_dataset(tmp_path: Path) -> None:
     assert clean["none"]["0"]["all"]["n"] == doc["sample"]["Clean"]["frames"]
     # the same command gives the same numbers (seeded sample, corruptions and masks)
     assert bench(tmp_path / "again")["results"] == doc["results"]
+    # with a features cache: the same numbers, and a second run reads the cached features
+    cache = tmp_path / "cache"
+    assert bench(tmp_path / "cached", "--features-cache", str(cache))["results"] == doc["results"]
+    files = sorted(cache.rglob("clean-jpeg-5.npy"))
+    assert len(files) == 1 and len(list(cache.rglob("*.npy"))) == 2 * 5
+    np.save(files[0], np.zeros_like(np.load(files[0])))
+    reread = bench(tmp_path / "reread", "--features-cache", str(cache))["results"]
+    assert reread["BMLP"]["Clean"]["jpeg"]["5"] != doc["results"]["BMLP"]["Clean"]["jpeg"]["5"]
+    assert reread["BMLP"]["UfBg"] == doc["results"]["BMLP"]["UfBg"]
     # clear errors
     assert main(["robustness", "--run", runs[0], "--data", str(tmp_path / "none")]) == 2
     assert main(["robustness", "--run", runs[0], "--data", str(data), "--corruptions", "fog"]) == 2

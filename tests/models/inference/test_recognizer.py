@@ -213,3 +213,25 @@ def test_reset_to_a_numbered_trial_equals_counting_resets(tmp_path: Path, kind: 
     assert c.step_features(feats[0]).probs != ea[0].probs
     with pytest.raises(UserError):
         c.reset(trial=-1)
+
+
+@pytest.mark.parametrize("kind", ["bmlp", "bgru"])
+def test_calibrated_probability_never_exceeds_max_p_star(tmp_path: Path, kind: str) -> None:
+    """A calibration network that says 'certainly right' is capped at the head's own max
+    p* (the issue measured p̂ 0.82 with max p* 0.55)."""
+    run = make_run(tmp_path, kind, calibrated=False)
+    cal = Calibrator()
+    with torch.no_grad():
+        cal.fc3.weight.zero_()
+        cal.fc3.bias.fill_(30.0)  # p̂ = 1 − 1e-6 for every input
+    save_calibrator(run, cal)
+    rec = load_recognizer(run, load_backbone=False, T=20)
+    feats, trials = trials_fixture()
+    ev = rec.evaluate_trials(feats, trials)
+    top = ev.probs.max(axis=1)
+    assert (top < 0.99).any()  # the cap matters on this head
+    assert np.all(ev.p_calibrated <= top)
+    assert ev.p_calibrated == pytest.approx(top)
+    rec.reset()
+    est = rec.step_features(feats[0])
+    assert est.p_calibrated <= max(est.probs)

@@ -431,3 +431,20 @@ def test_reasons_name_the_object_not_the_class_index() -> None:
     bare = unit()
     bare.update(est(3, 0.9), 0.0)
     assert bare.status.reason == "rotating to 90° for class 3"
+
+
+def test_density_gate_blocks_a_confident_estimate_and_says_why() -> None:
+    from server.control.wrist import DENSITY_GATE_REASON
+
+    u = unit()
+    unfamiliar = replace(est(1, 0.99), in_distribution=False, feature_distance=9.0)
+    assert u.update(unfamiliar, 0.0).wrist_deg == 0.0
+    assert u.status.state is AutonomyState.BLOCKED
+    assert u.status.reason == DENSITY_GATE_REASON
+    assert "density gate" in u.status.reason
+    # the same estimate within the gate acts
+    assert u.update(replace(unfamiliar, in_distribution=True), 0.1).wrist_deg == 45.0
+    assert u.status.state is AutonomyState.ACTIVE
+    # and a gated frame while acting keeps the wrist where it is
+    assert u.update(replace(est(2, 0.99), in_distribution=False), 0.2).wrist_deg == 45.0
+    assert u.status.reason == DENSITY_GATE_REASON
