@@ -9,6 +9,7 @@ waiting for it, for ever. :func:`limited_protocol` makes a protocol class that
   then closes the connection;
 * gives it ``body_timeout_s`` from the end of the headers to finish the body, then
   answers 408 (unless a response has started) and closes;
+* leaves an upgraded connection alone (it is a WebSocket's: the timers are disarmed);
 * answers 503 and closes when the server already holds ``max_connections`` connections
   (HTTP and WebSocket), or ``max_connections_per_client`` from the same address (trusted
   proxies excepted).
@@ -105,7 +106,11 @@ def limited_protocol(limits: ServerLimits) -> type[asyncio.Protocol]:
 
         def _headers_too_slow(self) -> None:
             self._header_timer = None
-            if self.transport.is_closing() or self.conn.their_state is not h11.IDLE:
+            if (
+                self.transport.is_closing()
+                or self.transport.get_protocol() is not self
+                or self.conn.their_state is not h11.IDLE
+            ):
                 return
             log.info(
                 "closed a connection from %s: no complete request headers within %.0f s",
@@ -116,7 +121,11 @@ def limited_protocol(limits: ServerLimits) -> type[asyncio.Protocol]:
 
         def _body_too_slow(self) -> None:
             self._body_timer = None
-            if self.transport.is_closing() or self.conn.their_state is not h11.SEND_BODY:
+            if (
+                self.transport.is_closing()
+                or self.transport.get_protocol() is not self
+                or self.conn.their_state is not h11.SEND_BODY
+            ):
                 return
             log.info(
                 "closed a connection from %s: request body not complete within %.0f s",
@@ -132,7 +141,9 @@ def limited_protocol(limits: ServerLimits) -> type[asyncio.Protocol]:
 
         def _track(self) -> None:
             """Arm or disarm the timers for the state the client's side is in now."""
-            if self.transport.is_closing():
+            if self.transport.is_closing() or self.transport.get_protocol() is not self:
+                # Closing, or upgraded: the connection is a WebSocket's now, and h11's
+                # state (the upgrade request's "body") no longer describes it.
                 self._disarm()
                 return
             state = self.conn.their_state

@@ -8,8 +8,9 @@ import threading
 from collections.abc import Callable, Iterator
 
 import pytest
-from fastapi import FastAPI
+from fastapi import FastAPI, WebSocket
 from pydantic import BaseModel
+from websockets.sync.client import connect as ws_connect
 
 from server.app import ServerThread
 from server.serving.limits import ServerLimits
@@ -153,3 +154,38 @@ def test_connections_over_the_cap_get_503(
     finally:
         for s in held:
             s.close()
+
+
+def _ws_app() -> FastAPI:
+    app = _app()
+
+    @app.websocket("/ws")
+    async def ws(sock: WebSocket) -> None:
+        await sock.accept()
+        while True:
+            await sock.send_text(await sock.receive_text())
+
+    return app
+
+
+def test_a_websocket_outlives_the_body_and_header_timeouts() -> None:
+    """An upgraded connection is the WebSocket's: the HTTP timers must not close it (they
+    did, body_timeout_s after the handshake, for every WebSocket)."""
+    server = ServerThread(
+        _ws_app(),
+        host="127.0.0.1",
+        port=0,
+        limits=ServerLimits(header_timeout_s=0.2, body_timeout_s=0.2),
+    )
+    server.start()
+    try:
+        with ws_connect(server.url.replace("http://", "ws://") + "/ws", open_timeout=10) as ws:
+            ws.send("before")
+            assert ws.recv(timeout=10) == "before"
+            # A quiet socket past both timeouts: the old timers closed it here.
+            with pytest.raises(TimeoutError):
+                ws.recv(timeout=0.6)
+            ws.send("after")
+            assert ws.recv(timeout=10) == "after"
+    finally:
+        server.stop()
