@@ -10,6 +10,11 @@ backoff while the loop keeps running. No autonomous wrist motion happens while t
 frame is older than ``stale_frame_s`` or the bus is not healthy; manual commands are
 still sent whenever the bus is up.
 
+The deadman runs on the loop's own schedule: when the wrist control unit's heartbeat
+timeout for a held arrow falls before the next cycle, the loop starts that cycle just
+after the timeout instead (:meth:`ControlLoop.next_cycle_at`) and the schedule continues
+from there, so the release does not wait up to one period for the next cycle.
+
 Devices are connected from inside the loop (the thread that runs it), so devices with
 thread-bound resources (the simulated arm's GL context) are created where they are used.
 """
@@ -34,6 +39,10 @@ from server.control.wrist import AutonomyStatus, InputEvent, WristControlUnit
 log = logging.getLogger(__name__)
 
 SECTIONS = ("read", "infer", "control", "send")
+
+#: An early cycle for a heartbeat expiry starts this long after it (the timeout has
+#: passed by the time its control section runs, whatever the clock's resolution).
+EXPIRY_MARGIN_S = 0.001
 
 
 @dataclass(frozen=True)
@@ -318,6 +327,15 @@ class ControlLoop:
             t.join(timeout)
         self._thread = None
 
+    def next_cycle_at(self, scheduled: float) -> float:
+        """When the next cycle starts: at ``scheduled`` (one period after the last), or
+        earlier, just after the wrist control unit's heartbeat timeout expires (a silent
+        client's arrow is then released by that cycle, not up to a period later)."""
+        expiry = self.unit.next_expiry()
+        if expiry is None:
+            return scheduled
+        return min(scheduled, expiry + EXPIRY_MARGIN_S)
+
     def _run(self) -> None:
         next_t = self.clock()
         try:
@@ -327,7 +345,8 @@ class ControlLoop:
                 except Exception:  # run_once catches device faults; this is a last resort
                     log.exception("control cycle failed")
                 self._started.set()
-                next_t += self.period_s
+                # An early cycle for a heartbeat expiry moves the schedule with it.
+                next_t = self.next_cycle_at(next_t + self.period_s)
                 delay = next_t - self.clock()
                 if delay <= 0:
                     next_t = self.clock()  # behind: do not try to catch up

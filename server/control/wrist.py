@@ -32,9 +32,11 @@ Rules:
   source; when a source that holds an arrow has sent nothing for
   ``heartbeat_timeout_s``, *its* keys are released at the moment the timeout expired,
   so a held arrow stops within that bound when its client goes silent, whatever other
-  connections keep sending. A key held by several sources stays held until every one
-  of them released it. ``release_all`` releases the keys of its source (window lost
-  focus, connection closed); with ``source`` None (lease change) it releases every key.
+  connections keep sending (:meth:`~WristControlUnit.next_expiry` says when that will
+  be, so the control loop acts at that moment rather than at its next cycle). A key
+  held by several sources stays held until every one of them released it.
+  ``release_all`` releases the keys of its source (window lost focus, connection
+  closed); with ``source`` None (lease change) it releases every key.
   Each release the unit made by itself is reported once by :meth:`take_expired`.
 - Emergency stop (``estop``, from any source): every key of every source is released, the
   wrist command is frozen where the wrist is, keydowns are ignored (no manual motion, no
@@ -271,6 +273,19 @@ class WristControlUnit:
 
     def held_by(self, source: str) -> frozenset[str]:
         return frozenset(self._held_by.get(source, ()))
+
+    def next_expiry(self) -> float | None:
+        """When the heartbeat timeout next releases a key: the earliest ``last input +
+        heartbeat_timeout_s`` of the sources that hold an arrow; None while none does.
+        The control loop wakes then (not at its next cycle), so a silent client's arrow
+        stops within the timeout plus the time to send one command."""
+        timeout = self._cfg.heartbeat_timeout_s
+        due = [
+            self._last_input.get(src, -math.inf) + timeout
+            for src, keys in self._held_by.items()
+            if keys & _ARROW_SIGN.keys()
+        ]
+        return min(due) if due else None
 
     def take_expired(self) -> list[ExpiredKeys]:
         """The keys released by the heartbeat timeout since the last call (oldest first)."""

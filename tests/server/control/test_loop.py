@@ -14,7 +14,7 @@ from hardware.sim_arm import SimArm, slot_class
 from hardware.sim_arm import grasp_angles as sim_grasp_angles
 from server.control.cycle_timer import CycleTimer
 from server.control.devices import DevicesConfig, build_devices
-from server.control.loop import SECTIONS, ControlLoop, Tick
+from server.control.loop import EXPIRY_MARGIN_S, SECTIONS, ControlLoop, Tick
 from server.control.wrist import AutonomyState, InputEvent, WristConfig, WristControlUnit
 from server.settings import load_config
 from tests.hardware.pty_maestro import PtyMaestro
@@ -285,3 +285,26 @@ def test_sim_loop_thread_renders_in_its_own_thread() -> None:
         loop.stop()
     assert not arm.connected
     assert got[-1].frame is not None and got[-1].arm.healthy
+
+
+def test_the_loop_runs_its_next_cycle_just_after_a_heartbeat_expiry() -> None:
+    """The deadman on the loop's own schedule: the cycle after a silent client's timeout
+    starts right after it (EXPIRY_MARGIN_S), not up to one period later."""
+    loop, clock, _, bus, _ = make_loop(mode="manual")
+    loop.run_once()
+    assert loop.next_cycle_at(clock.t + loop.period_s) == clock.t + loop.period_s
+    loop.submit(InputEvent("keydown", "right"))
+    pressed = clock.t
+    loop.run_once()
+    timeout = loop.unit.config.heartbeat_timeout_s
+    expiry = pressed + timeout
+    # Far from the expiry: the regular schedule; just before it: the expiry instead.
+    assert loop.next_cycle_at(pressed + loop.period_s) == pressed + loop.period_s
+    assert loop.next_cycle_at(expiry + loop.period_s / 2) == expiry + EXPIRY_MARGIN_S
+    clock.t = expiry + EXPIRY_MARGIN_S
+    tick = loop.run_once()
+    assert loop.unit.held_keys == frozenset()
+    assert tick.command == bus.sent[-1]
+    # 0.25 s at 60 °/s from 0°, and no further: released at the expiry itself.
+    assert bus.sent[-1].wrist_deg == pytest.approx(timeout * 60.0)
+    assert loop.next_cycle_at(clock.t + loop.period_s) == clock.t + loop.period_s

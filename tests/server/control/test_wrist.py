@@ -448,3 +448,23 @@ def test_density_gate_blocks_a_confident_estimate_and_says_why() -> None:
     # and a gated frame while acting keeps the wrist where it is
     assert u.update(replace(est(2, 0.99), in_distribution=False), 0.2).wrist_deg == 45.0
     assert u.status.reason == DENSITY_GATE_REASON
+
+
+def test_next_expiry_is_when_the_first_silent_arrow_holder_is_released() -> None:
+    u = unit(manual_rate_deg_s=60.0, heartbeat_timeout_s=0.25)
+    assert u.next_expiry() is None
+    u.handle(InputEvent("keydown", "space", source="a"), 0.0)
+    assert u.next_expiry() is None  # the gripper key is never released by the timeout
+    u.handle(InputEvent("keydown", "right", source="a"), 1.0)
+    u.handle(InputEvent("keydown", "left", source="b"), 1.125)
+    assert u.next_expiry() == 1.25  # a's deadline comes first
+    u.handle(InputEvent("heartbeat", source="a"), 1.25)
+    assert u.next_expiry() == 1.375  # now b's (1.125 + 0.25)
+    # The rule: held up to the expiry itself, released by any update after it.
+    u.update(None, 1.375)
+    assert u.held_by("b") == frozenset({"left"})
+    u.update(None, 1.376)
+    assert u.held_by("b") == frozenset()
+    assert u.next_expiry() == 1.5  # a (last input 1.25) still holds right
+    u.handle(InputEvent("keyup", "right", source="a"), 1.4)
+    assert u.next_expiry() is None
