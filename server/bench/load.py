@@ -1,31 +1,56 @@
-"""``grasp bench load``: the control loop's rate and the deadman stop time while the web
-server is under load (login flood + telemetry observers).
+"""``grasp bench load``: the control loop's rate, the deadman stop time and legitimate
+logins while the web server is under load (login flood + telemetry observers), against
+the same measurements without load in the same run.
 
 The console runs on the simulated arm behind a real uvicorn on 127.0.0.1, with its
-control loop in its own process (``server.runtime.loop_process``; ``--in-process``: as a thread
-of the web server's process, for comparison). A separate process (so that the load's
-own Python does not share this process's GIL) runs ``flooders`` clients that send failed logins
-(``POST /api/login`` with random usernames and a wrong password) as fast as the server
-answers, and ``observers`` WebSocket clients that read ``/ws/telemetry``. Meanwhile this
-process measures:
+control loop in its own process (``server.runtime.loop_process``; ``--in-process``: as a
+thread of the web server's process, for comparison). Three kinds of process stand for
+the clients, each with its own interpreter (so that no client shares a GIL with the
+server or with another kind of client):
 
-* the loop rate (cycles / wall time) and overruns over the run;
-* the deadman stop time, ``trials`` times: a control client holds an arrow key for
-  0.5 s sending heartbeats every 50 ms, then goes silent; the stop time runs from the
-  moment its last message was sent to the first telemetry tick at the final commanded
-  wrist angle (the server releases the key ``heartbeat_timeout_s`` after the last
-  input; the claim is that bound plus one loop cycle). A negative time means the key
-  was released before the client went silent: its heartbeats reached the server too
-  late.
+* the **load process** runs ``flooders`` clients that send failed logins
+  (``POST /api/login`` with random usernames and a wrong password, from 127.0.0.1) as
+  fast as the server answers, and ``observers`` WebSocket clients that read
+  ``/ws/telemetry``;
+* the **operator process** (one per phase) is the operator's browser: a control client
+  that presses an arrow key, sends a heartbeat every ``heartbeat_s`` (like the page's
+  control worker: without waiting for the ack) for ``hold_s``, then goes silent; and a
+  clinician who logs in with the right password from another address (127.0.0.2) every
+  ``login_every_s``.
+
+The run has two phases: **idle** (no load; ``idle_trials`` deadman trials and at least
+``idle_seconds``) and **load** (the load process running; ``trials`` deadman trials and
+at least ``seconds``). For each phase it reports
+
+* the loop rate (cycles / loop-clock time between two ticks) and overruns; the loaded
+  rate over the idle rate is the *loop rate ratio*;
+* the deadman stop times: from the moment the control client's last message was sent to
+  the moment the loop sent the servos the final commanded wrist angle (the first tick at
+  that angle: its loop time ``t`` plus its read, infer and control sections; the same
+  monotonic clock). The server releases the key ``heartbeat_timeout_s`` after the
+  last input; the claimed bound is that plus one loop cycle. p50/p95/max, how many
+  exceed the bound, and *early releases*: an ack of a message sent while the key was
+  held reported the key released, or the wrist stopped before the client went silent
+  (a live key released: its heartbeats reached the loop too late);
+* the heartbeat round trip (sent → its ack received): what the web process adds before
+  an input reaches the loop, at most;
+* the legitimate logins: tries, successes (HTTP 200) and their p95 time.
+
+The report also gives the CPU count and the load average before the run: the numbers
+are only comparable on a machine that is otherwise quiet.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
+import contextlib
 import itertools
 import json
 import logging
+import math
 import multiprocessing as mp
+import os
 import secrets
 import tempfile
 import time
@@ -37,6 +62,15 @@ from websockets.asyncio.client import connect
 from server.wire.protocol import ModelName
 
 log = logging.getLogger(__name__)
+
+#: Address the legitimate logins come from (the flood comes from 127.0.0.1).
+CLINICIAN_ADDRESS = "127.0.0.2"
+#: How long the wrist must stay still for a trial's stop to count as final.
+STILL_S = 0.5
+#: The loop sections that run before a tick's command is sent (server.control.loop).
+SECTIONS = ("read", "infer", "control")
+#: A trial that has not seen the wrist stop within this long fails the run.
+TRIAL_TIMEOUT_S = 20.0
 
 
 # --------------------------------------------------------------------------- load process
@@ -80,8 +114,13 @@ async def _load(
             await asyncio.sleep(0.1)
         for t in tasks:
             t.cancel()
-        await asyncio.gather(*tasks, return_exceptions=True)
-    return {"login_statuses": statuses, "telemetry_messages": telemetry[0]}
+        got = await asyncio.gather(*tasks, return_exceptions=True)
+    errors = [
+        f"{type(e).__name__}: {e}"
+        for e in got
+        if isinstance(e, BaseException) and not isinstance(e, asyncio.CancelledError)
+    ]
+    return {"login_statuses": statuses, "telemetry_messages": telemetry[0], "errors": errors}
 
 
 def _load_main(
@@ -90,56 +129,63 @@ def _load_main(
     out.put(asyncio.run(_load(base, token, flooders, observers, ready, stop)))
 
 
-# --------------------------------------------------------------------------- deadman
+# --------------------------------------------------------------------------- operator
 
 
-async def _deadman_trials(ws_base: str, token: str, trials: int, hold_s: float) -> list[float]:
-    """Stop times in seconds (see the module docstring); negative when the key was
-    released before the client went silent (its heartbeats arrived too late)."""
-    out: list[float] = []
-    q = f"?access_token={token}"
-    async with (
-        connect(f"{ws_base}/ws/telemetry{q}", max_queue=None) as tel,
-        connect(f"{ws_base}/ws/control{q}") as ctl,
-    ):
-        await tel.recv()  # hello
-        reader = asyncio.create_task(_ticks(tel))
-        try:
-            for i in range(trials):
-                key = "right" if i % 2 == 0 else "left"
-                pressed_at = time.monotonic()
-                await ctl.send(json.dumps({"type": "keydown", "key": key}))
-                await ctl.recv()
-                silent_at = pressed_at
-                while time.monotonic() < pressed_at + hold_s:
-                    await asyncio.sleep(0.05)
-                    silent_at = time.monotonic()  # stamped before it is sent
-                    await ctl.send(json.dumps({"type": "heartbeat"}))
-                    await ctl.recv()
-                # Wait until the wrist has not moved for half a second of ticks.
-                ticks = _TICKS
-                while True:
-                    await asyncio.sleep(0.1)
-                    after = [(t, d) for t, d in ticks if t >= pressed_at]
-                    if after and after[-1][0] - _last_change(after, pressed_at) > 0.5:
-                        break
-                out.append(_last_change(after, pressed_at) - silent_at)
-                await ctl.send(json.dumps({"type": "keyup", "key": key}))
-                await ctl.recv()
-                _TICKS.clear()
-        finally:
-            reader.cancel()
-    return out
+class _Ticks:
+    """Telemetry ticks as (when the tick's command went to the servos, commanded wrist
+    angle), read by a task. The command goes out after the tick's read, infer and control
+    sections: its loop time ``t`` plus their durations."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[float, float]] = []
+
+    async def read(self, tel: Any) -> None:
+        while True:
+            m = json.loads(await tel.recv())
+            if m.get("type") == "telemetry":
+                lat = m["latency_ms"]
+                sent = float(m["t"]) + sum(lat.get(f"loop.{k}", 0.0) for k in SECTIONS) / 1e3
+                self.items.append((sent, float(m["wrist"]["commanded_deg"])))
+            elif m.get("type") == "error":
+                raise RuntimeError(f"telemetry error: {m}")
 
 
-_TICKS: list[tuple[float, float]] = []  # (tick time, commanded wrist angle)
+class _Acks:
+    """Acks of the control socket, matched in order to what was sent."""
+
+    def __init__(self) -> None:
+        self.sent: collections.deque[tuple[str, float]] = collections.deque()
+        self.rtt_s: list[float] = []  # heartbeats: sent → ack received
+        self.released: list[tuple[float, list[str]]] = []  # (send time, keys released)
+        self.refused: list[str] = []
+
+    async def read(self, ctl: Any) -> None:
+        while True:
+            m = json.loads(await ctl.recv())
+            now = time.monotonic()
+            kind, sent_at = self.sent.popleft()
+            if kind == "heartbeat":
+                self.rtt_s.append(now - sent_at)
+            if not m.get("ok", False):
+                self.refused.append(f"{kind}: {m.get('error')}")
+            if m.get("released"):
+                self.released.append((sent_at, list(m["released"])))
 
 
-async def _ticks(tel: Any) -> None:
-    while True:
-        m = json.loads(await tel.recv())
-        if m.get("type") == "telemetry":
-            _TICKS.append((float(m["t"]), float(m["wrist"]["commanded_deg"])))
+async def _send(ctl: Any, acks: _Acks, msg: dict[str, Any]) -> float:
+    at = time.monotonic()  # stamped before it is sent
+    acks.sent.append((msg["type"], at))
+    await ctl.send(json.dumps(msg))
+    return at
+
+
+def _alive(*tasks: asyncio.Task[Any]) -> None:
+    """Raise what a reader task died of (a closed socket must fail the run, not hang it)."""
+    for t in tasks:
+        if t.done():
+            e = t.exception()
+            raise RuntimeError(f"a client socket failed: {type(e).__name__}: {e}") from e
 
 
 def _last_change(ticks: list[tuple[float, float]], since: float) -> float:
@@ -149,6 +195,119 @@ def _last_change(ticks: list[tuple[float, float]], since: float) -> float:
         if d1 != d0:
             changed = t1
     return changed
+
+
+async def _deadman_trials(
+    ws_base: str, token: str, trials: int, hold_s: float, heartbeat_s: float
+) -> dict[str, Any]:
+    q = f"?access_token={token}"
+    stops: list[float] = []
+    early: list[int] = []  # trial numbers with a live key released
+    ticks, acks = _Ticks(), _Acks()
+    async with (
+        connect(f"{ws_base}/ws/telemetry{q}", max_queue=None) as tel,
+        connect(f"{ws_base}/ws/control{q}") as ctl,
+    ):
+        await tel.recv()  # hello
+        readers = (asyncio.create_task(ticks.read(tel)), asyncio.create_task(acks.read(ctl)))
+        try:
+            for i in range(trials):
+                key = "right" if i % 2 == 0 else "left"
+                ticks.items.clear()
+                n_released = len(acks.released)
+                pressed_at = await _send(ctl, acks, {"type": "keydown", "key": key})
+                silent_at = pressed_at
+                beat = pressed_at
+                while True:  # a fixed schedule, like setInterval
+                    beat += heartbeat_s
+                    if beat > pressed_at + hold_s:
+                        break
+                    await asyncio.sleep(max(0.0, beat - time.monotonic()))
+                    _alive(*readers)
+                    silent_at = await _send(ctl, acks, {"type": "heartbeat"})
+                deadline = time.monotonic() + TRIAL_TIMEOUT_S
+                while True:  # until the wrist has not moved for STILL_S of ticks
+                    await asyncio.sleep(0.1)
+                    _alive(*readers)
+                    after = [(t, d) for t, d in ticks.items if t >= pressed_at]
+                    if after and after[-1][0] - _last_change(after, pressed_at) > STILL_S:
+                        break
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(
+                            f"deadman trial {i}: the wrist did not stop within "
+                            f"{TRIAL_TIMEOUT_S:.0f} s ({len(after)} ticks seen)"
+                        )
+                stop = _last_change(after, pressed_at) - silent_at
+                stops.append(stop)
+                live = [
+                    k for at, keys in acks.released[n_released:] if at <= silent_at for k in keys
+                ]
+                if stop < 0 or key in live:
+                    early.append(i)
+                await _send(ctl, acks, {"type": "keyup", "key": key})
+                while acks.sent:  # every ack in, so the next trial starts clean
+                    await asyncio.sleep(0.01)
+                    _alive(*readers)
+        finally:
+            for t in readers:
+                t.cancel()
+    return {
+        "stops_s": stops,
+        "early": early,
+        "heartbeat_rtt_s": acks.rtt_s,
+        "refused": acks.refused[:10],
+    }
+
+
+async def _logins(
+    base: str, username: str, password: str, every_s: float, stop: asyncio.Event
+) -> list[tuple[str, float]]:
+    """Right-password logins from :data:`CLINICIAN_ADDRESS`: (status, seconds) each."""
+    import httpx
+
+    out: list[tuple[str, float]] = []
+    transport = httpx.AsyncHTTPTransport(local_address=CLINICIAN_ADDRESS)
+    async with httpx.AsyncClient(transport=transport, timeout=30.0) as client:
+        while not stop.is_set():
+            t0 = time.monotonic()
+            try:
+                r = await client.post(
+                    f"{base}/api/login", json={"username": username, "password": password}
+                )
+                status = str(r.status_code)
+            except httpx.HTTPError as e:
+                status = type(e).__name__
+            out.append((status, time.monotonic() - t0))
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), max(0.0, t0 + every_s - time.monotonic()))
+    return out
+
+
+async def _operator(p: dict[str, Any]) -> dict[str, Any]:
+    stop = asyncio.Event()
+    logins = asyncio.create_task(
+        _logins(p["base"], p["username"], p["password"], p["login_every_s"], stop)
+    )
+    try:
+        dm = await _deadman_trials(
+            p["base"].replace("http://", "ws://"),
+            p["token"],
+            p["trials"],
+            p["hold_s"],
+            p["heartbeat_s"],
+        )
+    finally:
+        stop.set()
+    dm["logins"] = await logins
+    return dm
+
+
+def _operator_main(p: dict[str, Any], out: Any) -> None:
+    try:
+        out.put(asyncio.run(_operator(p)))
+    except BaseException as e:
+        out.put({"error": f"{type(e).__name__}: {e}"})
+        raise
 
 
 # --------------------------------------------------------------------------- the run
@@ -163,33 +322,123 @@ def _latest_tick(console: Any) -> tuple[float, int, int]:
     return float(tick.t), int(tick.index), int(tick.overruns)
 
 
+def _pct(xs: list[float], q: float) -> float:
+    """The ``q``-th percentile (nearest rank) of ``xs``; NaN when empty."""
+    if not xs:
+        return math.nan
+    s = sorted(xs)
+    return s[min(len(s) - 1, max(0, math.ceil(q / 100 * len(s)) - 1))]
+
+
+def summarize_stops(stops: list[float], early: list[int], bound_s: float) -> dict[str, Any]:
+    """The deadman distribution: p50/p95/max of the stop times, how many exceed the bound
+    and how many trials released a live key."""
+    return {
+        "trials": len(stops),
+        "p50_s": _pct(stops, 50),
+        "p95_s": _pct(stops, 95),
+        "max_s": max(stops) if stops else math.nan,
+        "over_bound": sum(1 for s in stops if s > bound_s),
+        "early_releases": len(early),
+        "stops_s": stops,
+    }
+
+
+def _phase(
+    ctx: Any,
+    console: Any,
+    params: dict[str, Any],
+    min_seconds: float,
+    bound_s: float,
+) -> dict[str, Any]:
+    """Run one operator process (deadman trials + logins) and measure the loop meanwhile."""
+    out = ctx.Queue()
+    s0 = _latest_tick(console)
+    t0 = time.monotonic()
+    proc = ctx.Process(target=_operator_main, args=(params, out), name="grasp-bench-operator")
+    proc.start()
+    try:
+        got = out.get(timeout=params["trials"] * (TRIAL_TIMEOUT_S + 5) + 120)
+    finally:
+        proc.join(30)
+        if proc.is_alive():
+            proc.terminate()
+    if "error" in got:
+        raise RuntimeError(f"the operator process failed: {got['error']}")
+    left = min_seconds - (time.monotonic() - t0)
+    if left > 0:
+        time.sleep(left)
+    s1 = _latest_tick(console)
+    wall = s1[0] - s0[0]
+    cycles = s1[1] - s0[1]
+    logins = got["logins"]
+    ok = [dt for status, dt in logins if status == "200"]
+    statuses: dict[str, int] = {}
+    for status, _ in logins:
+        statuses[status] = statuses.get(status, 0) + 1
+    rtt = got["heartbeat_rtt_s"]
+    return {
+        "seconds": wall,
+        "loop_rate_hz": cycles / wall,
+        "loop_cycles": cycles,
+        "loop_overruns": s1[2] - s0[2],
+        "deadman": summarize_stops(got["stops_s"], got["early"], bound_s),
+        "heartbeat_rtt_s": {"p50": _pct(rtt, 50), "p95": _pct(rtt, 95), "max": max(rtt)}
+        if rtt
+        else None,
+        "refused": got["refused"],
+        "logins": {
+            "tries": len(logins),
+            "ok": len(ok),
+            "success_rate": len(ok) / len(logins) if logins else math.nan,
+            "statuses": statuses,
+            "p95_s": _pct(ok, 95),
+        },
+    }
+
+
 def run_load_bench(
     *,
     seconds: float = 15.0,
+    idle_seconds: float = 5.0,
     flooders: int = 16,
     observers: int = 20,
-    trials: int = 5,
+    trials: int = 20,
+    idle_trials: int = 10,
+    hold_s: float = 0.5,
+    heartbeat_s: float = 0.1,
+    login_every_s: float = 0.5,
     rate_hz: float = 30.0,
     checkpoints: Path | None = None,
     model: ModelName = "bmlp",
     in_process: bool = False,
+    **overrides: Any,
 ) -> dict[str, Any]:
     """Run the benchmark; returns the report as a dict (see the module docstring).
     ``in_process`` runs the loop as a thread of the web server's process (as before
-    ``server.runtime.loop_process``), for comparison."""
+    ``server.runtime.loop_process``), for comparison; ``overrides`` are more console
+    config fields (e.g. ``loop_nice``)."""
     from server.app import ServerThread, create_app
     from server.auth.service import Auth
     from server.bench.console import bench_backend
     from server.db.engine import sqlite_url
 
+    for name, value in (("trials", trials), ("idle_trials", idle_trials)):
+        if value < 0:
+            raise ValueError(f"{name} must be >= 0, got {value}")
+    for name, secs in (("hold_s", hold_s), ("heartbeat_s", heartbeat_s)):
+        if not secs > 0:
+            raise ValueError(f"{name} must be positive, got {secs}")
+    load_before = os.getloadavg()
     console = bench_backend(
-        rate_hz=rate_hz, model=model, checkpoints=checkpoints, in_process=in_process
+        rate_hz=rate_hz, model=model, checkpoints=checkpoints, in_process=in_process, **overrides
     )
     tmp = tempfile.TemporaryDirectory(prefix="grasp-bench-")
     auth = Auth.open(sqlite_url(Path(tmp.name) / "bench.db"))
-    pw_obs, pw_op = secrets.token_urlsafe(16), secrets.token_urlsafe(16)
+    pw_obs, pw_op, pw_cl = (secrets.token_urlsafe(16) for _ in range(3))
     auth.users.add("bench-observer", pw_obs, "observer")
     auth.users.add("bench-operator", pw_op, "operator")
+    auth.users.add("bench-clinician", pw_cl, "observer")
     obs_token, _ = auth.login("bench-observer", pw_obs)
     op_token, _ = auth.login("bench-operator", pw_op)
     server = ServerThread(create_app(console, auth=auth), host="127.0.0.1", port=0)
@@ -201,25 +450,36 @@ def run_load_bench(
         name="grasp-bench-load",
         daemon=True,
     )
+
+    def params(n: int) -> dict[str, Any]:
+        return {
+            "base": server.url,
+            "token": op_token,
+            "username": "bench-clinician",
+            "password": pw_cl,
+            "trials": n,
+            "hold_s": hold_s,
+            "heartbeat_s": heartbeat_s,
+            "login_every_s": login_every_s,
+        }
+
+    period = 1.0 / rate_hz
     try:
         console.start()
         server.start()
+        time.sleep(1.0)  # past the first ticks
+        bound = console.config.heartbeat_timeout_s + period
+        idle = _phase(ctx, console, params(idle_trials), idle_seconds, bound)
         proc.start()
         if not ready.wait(60):
             raise RuntimeError("the load process did not start within 60 s")
         s0 = _latest_tick(console)
-        t0 = time.monotonic()
-        ws_base = server.url.replace("http://", "ws://")
-        stops = asyncio.run(_deadman_trials(ws_base, op_token, trials, hold_s=0.5))
-        left = seconds - (time.monotonic() - t0)
-        if left > 0:
-            time.sleep(left)  # the load keeps running; only the loop is measured now
+        loaded = _phase(ctx, console, params(trials), seconds, bound)
         s1 = _latest_tick(console)
-        wall = s1[0] - s0[0]  # loop clock between the two ticks
-        h1 = console.health()
         stop.set()
         load = out.get(timeout=60)
         proc.join(30)
+        model_name = console.health().model
     finally:
         stop.set()
         if proc.is_alive():
@@ -228,46 +488,79 @@ def run_load_bench(
         console.stop()
         auth.close()
         tmp.cleanup()
-    cycles = s1[1] - s0[1]
-    period = 1.0 / rate_hz
+    wall = s1[0] - s0[0]
     return {
         "target_rate_hz": rate_hz,
-        "seconds": wall,
+        "cpus": os.cpu_count(),
+        "load_average_before": list(load_before),
         "flooders": flooders,
         "observers": observers,
-        "recognizer": h1.model,
+        "recognizer": model_name,
         "loop": "thread of the web process" if in_process else "own process",
-        "loop_rate_hz": cycles / wall,
-        "loop_overruns": s1[2] - s0[2],
-        "loop_cycles": cycles,
         "heartbeat_timeout_s": console.config.heartbeat_timeout_s,
-        "deadman_stop_s": stops,
-        "deadman_bound_s": console.config.heartbeat_timeout_s + period,
+        "heartbeat_s": heartbeat_s,
+        "hold_s": hold_s,
+        "deadman_bound_s": bound,
+        "idle": idle,
+        "load": loaded,
+        "loop_rate_ratio": loaded["loop_rate_hz"] / idle["loop_rate_hz"],
         "logins_per_s": sum(load["login_statuses"].values()) / wall,
         "login_statuses": load["login_statuses"],
         "observer_rate_hz": load["telemetry_messages"] / max(observers, 1) / wall,
+        "load_errors": load["errors"][:10],
     }
+
+
+def _ms(x: float) -> str:
+    return "-" if math.isnan(x) else f"{1e3 * x:.0f}"
+
+
+def _phase_lines(name: str, p: dict[str, Any], bound_s: float) -> list[str]:
+    d, lg, rtt = p["deadman"], p["logins"], p["heartbeat_rtt_s"]
+    lines = [
+        f"{name}: loop {p['loop_rate_hz']:.2f} Hz, {p['loop_overruns']} overruns in "
+        f"{p['loop_cycles']} cycles ({p['seconds']:.1f} s)",
+    ]
+    if d["trials"]:
+        lines.append(
+            f"  deadman stop (last input → wrist stopped), {d['trials']} trials: "
+            f"p50 {_ms(d['p50_s'])} ms, p95 {_ms(d['p95_s'])} ms, max {_ms(d['max_s'])} ms; "
+            f"{d['over_bound']} over the bound of {_ms(bound_s)} ms, "
+            f"{d['early_releases']} live keys released early"
+        )
+    if rtt is not None:
+        lines.append(
+            f"  heartbeat → ack: p50 {_ms(rtt['p50'])} ms, p95 {_ms(rtt['p95'])} ms, "
+            f"max {_ms(rtt['max'])} ms"
+        )
+    if lg["tries"]:
+        lines.append(
+            f"  legitimate logins from {CLINICIAN_ADDRESS}: {lg['ok']} of {lg['tries']} "
+            f"succeeded ({100 * lg['success_rate']:.0f} %), p95 {_ms(lg['p95_s'])} ms"
+        )
+    if p["refused"]:
+        lines.append(f"  refused control messages: {p['refused']}")
+    return lines
 
 
 def format_report(r: dict[str, Any]) -> str:
     rec = r["recognizer"] or "none (no shipped model installed: loop without inference)"
-    stops = r["deadman_stop_s"]
-    worst = max(stops) if stops else float("nan")
-    early = sum(1 for x in stops if x < 0)
     statuses = ", ".join(f"{k}: {v}" for k, v in sorted(r["login_statuses"].items()))
+    la = ", ".join(f"{x:.1f}" for x in r["load_average_before"])
+    bound = r["deadman_bound_s"]
     return "\n".join(
         [
             f"load benchmark: sim devices, recognizer {rec}, loop ({r['loop']}) target "
-            f"{r['target_rate_hz']:g} Hz, {r['seconds']:.1f} s",
+            f"{r['target_rate_hz']:g} Hz; {r['cpus']} CPUs, load average before {la}",
+            f"deadman: heartbeat every {_ms(r['heartbeat_s'])} ms for {_ms(r['hold_s'])} ms, "
+            f"then silent; bound {_ms(bound)} ms (timeout "
+            f"{_ms(r['heartbeat_timeout_s'])} ms + one cycle)",
+            *_phase_lines("idle", r["idle"], bound),
             f"load: {r['flooders']} login-flood clients ({r['logins_per_s']:.0f} logins/s; "
             f"{statuses}), {r['observers']} telemetry observers "
             f"({r['observer_rate_hz']:.1f} msg/s each)",
-            f"loop rate {r['loop_rate_hz']:.2f} Hz, {r['loop_overruns']} overruns "
-            f"in {r['loop_cycles']} cycles",
-            "deadman stop (last input → wrist stopped): "
-            + ", ".join(f"{1e3 * s:.0f}" for s in stops)
-            + f" ms; worst {1e3 * worst:.0f} ms, bound {1e3 * r['deadman_bound_s']:.0f} ms "
-            f"(timeout {1e3 * r['heartbeat_timeout_s']:.0f} ms + one cycle); "
-            f"{early} released early (negative: heartbeats arrived late)",
+            *_phase_lines("under load", r["load"], bound),
+            f"loop rate ratio (load / idle): {r['loop_rate_ratio']:.3f}",
+            *([f"load process errors: {r['load_errors']}"] if r["load_errors"] else []),
         ]
     )

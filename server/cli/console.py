@@ -289,13 +289,20 @@ def cmd_bench_load(args: argparse.Namespace) -> int:
 
     if args.seconds <= 0:
         raise UserError("--seconds must be positive, e.g. --seconds 15")
-    if args.flooders < 0 or args.observers < 0 or args.trials < 1:
-        raise UserError("--flooders/--observers must be >= 0 and --trials >= 1")
+    if args.flooders < 0 or args.observers < 0 or args.trials < 1 or args.idle_trials < 0:
+        raise UserError("--flooders/--observers/--idle-trials must be >= 0 and --trials >= 1")
+    if args.idle_seconds < 0:
+        raise UserError("--idle-seconds must be >= 0, e.g. --idle-seconds 5")
+    if not 0 < args.heartbeat_ms <= 1000:
+        raise UserError("--heartbeat-ms must be in (0, 1000], e.g. --heartbeat-ms 100")
     report = run_load_bench(
         seconds=args.seconds,
+        idle_seconds=args.idle_seconds,
         flooders=args.flooders,
         observers=args.observers,
         trials=args.trials,
+        idle_trials=args.idle_trials,
+        heartbeat_s=args.heartbeat_ms / 1e3,
         rate_hz=args.rate_hz,
         checkpoints=args.checkpoints,
         model=args.model,
@@ -417,21 +424,31 @@ def register(sub: Commands) -> None:
         help="loop rate and deadman stop time under a login flood and observers",
         formatter_class=fmt,
         description=(
-            "Run the console on the simulated arm while another process floods it with\n"
-            "failed logins and reads telemetry on many WebSockets; report the loop rate,\n"
-            "overruns and the deadman stop time (a control client holding an arrow goes\n"
-            "silent: time until the wrist stops).\n\n"
+            "Run the console on the simulated arm, first idle, then while another process\n"
+            "floods it with failed logins and reads telemetry on many WebSockets; report\n"
+            "for both the loop rate and overruns (and their ratio), the deadman stop time\n"
+            "(a control client holding an arrow goes silent: time until the wrist stops;\n"
+            "p50/p95/max, over the bound, live keys released early) and the success of\n"
+            "right-password logins from another address.\n\n"
             "examples:\n"
             "  grasp bench load\n"
             "  grasp bench load --flooders 16 --observers 20 --seconds 20 --json\n"
-            "  grasp bench load --flooders 0 --observers 0     # the unloaded baseline\n"
+            "  grasp bench load --trials 20 --idle-trials 20\n"
             "  grasp bench load --in-process                   # loop in the web process\n"
         ),
     )
-    p.add_argument("--seconds", type=float, default=15.0, help="measuring time")
+    p.add_argument("--seconds", type=float, default=15.0, help="least time under load")
+    p.add_argument("--idle-seconds", type=float, default=5.0, help="least time without load")
     p.add_argument("--flooders", type=int, default=16, help="failed-login clients")
     p.add_argument("--observers", type=int, default=20, help="telemetry WebSocket clients")
-    p.add_argument("--trials", type=int, default=5, help="deadman stop measurements")
+    p.add_argument("--trials", type=int, default=20, help="deadman trials under load")
+    p.add_argument("--idle-trials", type=int, default=10, help="deadman trials without load")
+    p.add_argument(
+        "--heartbeat-ms",
+        type=float,
+        default=100.0,
+        help="heartbeat interval of the control client (the page sends one every 100 ms)",
+    )
     p.add_argument(
         "--in-process",
         action="store_true",
