@@ -106,3 +106,34 @@ class SimArmConfig(BaseModel):
     gripper_time_s: float = Field(default=0.3, gt=0.0, le=5.0)
     settle_deg: float = Field(default=1.0, gt=0.0, le=10.0)
     max_step_s: float = Field(default=0.1, gt=0.0, le=1.0)
+    lighting: float = Field(
+        default=1.0, ge=0.0, le=4.0, description="scale of the background's light intensities"
+    )
+    corruptions: tuple[str, ...] = Field(
+        default=(),
+        description="camera corruptions applied to every frame, in order, as NAME:SEVERITY "
+        "(sim.corruptions, e.g. jpeg:3): a camera the shipped models never saw",
+    )
+
+    @model_validator(mode="after")
+    def _check_corruptions(self) -> SimArmConfig:
+        parse_corruptions(self.corruptions)
+        return self
+
+
+def parse_corruptions(items: tuple[str, ...] | list[str]) -> list[tuple[str, int]]:
+    """``("jpeg:3", "gamma:2")`` as (name, severity) pairs; ValueError naming a bad one."""
+    out: list[tuple[str, int]] = []
+    if not items:
+        return out
+    from sim.corruptions import CORRUPTIONS, SEVERITIES
+
+    for item in items:
+        name, sep, sev = str(item).partition(":")
+        if not sep or name not in CORRUPTIONS or not sev.isdigit() or int(sev) not in SEVERITIES:
+            raise ValueError(
+                f"corruption {item!r} is not NAME:SEVERITY with NAME one of "
+                f"{', '.join(CORRUPTIONS)} and SEVERITY {SEVERITIES[0]}..{SEVERITIES[-1]}"
+            )
+        out.append((name, int(sev)))
+    return out

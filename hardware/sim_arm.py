@@ -29,7 +29,7 @@ import numpy as np
 
 from core.frame import Frame
 from hardware.base import ArmState, Camera, DeviceError, ServoBus, ServoCommand
-from hardware.config import SimArmConfig
+from hardware.config import SimArmConfig, parse_corruptions
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +80,8 @@ def _default_world(cfg: SimArmConfig) -> ArmWorld:
         width=cfg.width,
         height=cfg.height,
     )
+    if cfg.lighting != 1.0:
+        w.set_lighting(cfg.lighting)  # type: ignore[attr-defined]
     return w
 
 
@@ -136,6 +138,7 @@ class SimArm:
         self._wrist_setpoint = 0.0
         self._gripper_cmd = False
         self._frames = 0
+        self._corruptions = parse_corruptions(self.config.corruptions)
         self.camera = SimCamera(self)
         self.bus = SimServoBus(self)
 
@@ -321,6 +324,11 @@ class SimArm:
         self.sync()
         rgb = np.ascontiguousarray(np.asarray(world.render(), dtype=np.uint8)[..., :3])
         self._frames += 1
+        if self._corruptions:
+            from sim.corruptions import corrupt
+
+            for name, severity in self._corruptions:  # the same draw for a frame index
+                rgb = corrupt(rgb, name, severity, seed=(self._frames,))
         return Frame(
             rgb=rgb,
             t=self.clock(),
