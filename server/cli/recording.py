@@ -1,4 +1,5 @@
-"""``grasp recording info|repair`` and ``grasp replay`` (docs/recording.md)."""
+"""``grasp recording info|repair``, ``grasp replay`` (docs/recording.md) and ``grasp dataset
+from-recordings`` (docs/recognition.md)."""
 
 from __future__ import annotations
 
@@ -84,8 +85,93 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_from_recordings(args: argparse.Namespace) -> int:
+    from server.recording.dataset import GraspRule, format_counts, from_recordings
+
+    sources = [s.strip() for s in str(args.sources).split(",") if s.strip()]
+    manifest = from_recordings(
+        args.files,
+        args.out,
+        rule=GraspRule(
+            window_s=args.grasp_window,
+            max_offset_deg=args.grasp_tolerance,
+            min_margin_deg=args.grasp_margin,
+        ),
+        sources=sources,
+        overwrite=args.overwrite,
+        progress=not args.no_progress,
+    )
+    print(format_counts(manifest))
+    total = sum(s["frames"] for s in manifest["splits"].values())
+    if total == 0:
+        raise UserError(
+            "no frame of these recordings has a trustworthy label: record scripted reaches "
+            "(the console's scripted run), a study session, or grasps with the gripper"
+        )
+    print(f"dataset written to {args.out} (one split per recording)")
+    return 0
+
+
+def _register_dataset(sub: Commands) -> None:
+    dsub = sub.add_group(
+        "dataset",
+        dest="dataset_command",
+        help="labelled datasets from the console's recordings",
+        description=(
+            "Datasets made from recordings (rendered ones: grasp sim dataset).\n\n"
+            "example:\n  grasp dataset from-recordings data/recordings/*.mcap --out data/lab\n"
+        ),
+    )
+    p = dsub.add_parser(
+        "from-recordings",
+        help="camera frames of recordings, labelled from the recordings themselves",
+        description=(
+            "Turn recordings into a dataset that grasp adapt, grasp train and grasp\n"
+            "evaluate read: one split per recording, its camera frames as recorded, each\n"
+            "labelled from the recording itself, by the first source that applies:\n"
+            "  reach  the target of a scripted or demo reach (/reach)\n"
+            "  study  a study session's known target (the protocol's current action)\n"
+            "  grasp  the gripper closing: the class whose grasp angle is nearest the\n"
+            "         wrist's, for the frames of the --grasp-window seconds before; refused\n"
+            "         when the wrist is more than --grasp-tolerance degrees from every\n"
+            "         grasp angle or two classes are within --grasp-margin of each other\n"
+            "Every frame keeps its provenance (file, channel, log time, label source);\n"
+            "frames without a trustworthy label are left out and counted.\n\n"
+            "examples:\n"
+            "  grasp dataset from-recordings data/recordings/run-*.mcap --out data/lab\n"
+            "  grasp dataset from-recordings session-3.mcap --out data/s3 --sources study,grasp\n"
+        ),
+    )
+    p.add_argument("files", type=Path, nargs="+", metavar="FILE", help="MCAP recordings")
+    p.add_argument("--out", type=Path, required=True, help="dataset folder to write")
+    p.add_argument(
+        "--sources",
+        default="reach,study,grasp",
+        help="label sources to use, in order of trust (default: reach,study,grasp)",
+    )
+    p.add_argument(
+        "--grasp-window", type=float, default=2.0, help="seconds before a grasp it labels"
+    )
+    p.add_argument(
+        "--grasp-tolerance",
+        type=float,
+        default=15.0,
+        help="most degrees between the wrist and the grasp angle it names",
+    )
+    p.add_argument(
+        "--grasp-margin",
+        type=float,
+        default=10.0,
+        help="least extra degrees to the second-nearest grasp angle",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace a non-empty --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_from_recordings)
+
+
 def register(sub: Commands) -> None:
     fmt = HelpFormatter
+    _register_dataset(sub)
     rsub = sub.add_group(
         "recording",
         dest="recording_command",
