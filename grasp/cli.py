@@ -28,6 +28,7 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 REGISTRARS: tuple[str, ...] = (
     "sim.cli",
     "models.cli.heads",
+    "models.cli.adapt",
     "models.cli.backbone",
     "models.cli.experiment",
     "models.cli.robustness",
