@@ -14,9 +14,15 @@ same kind of density on a network's features):
 * score: the **feature distance** d(x) = min_k (x − μ_k)ᵀ Σ⁻¹ (x − μ_k) / D, the squared
   Mahalanobis distance to the nearest class mean per feature dimension (about 1 for a
   training frame);
-* gate: a frame is *in distribution* when d(x) ≤ ``threshold``. The threshold is chosen
-  on held-out clean frames (:func:`choose_threshold`: the quantile that keeps a given
-  share of the evident frames the head gets right), never on corrupted ones.
+* gate: a frame is *in distribution* when d(x) ≤ ``threshold`` and, where a
+  ``min_norm`` is set, its feature vector is at least that long. The second test is
+  there because heavy compression, blur or noise take the detail out of an image and
+  with it the backbone's activations: their features shrink towards the class means,
+  where the Gaussian finds them *typical* (JPEG quality 5 gives wrong frames a smaller
+  distance than right ones), while their norm falls well below that of any training
+  image. Both thresholds are chosen on held-out clean frames (:func:`choose_thresholds`:
+  the norm floor at a low quantile, then the distance that lets a given share of the
+  evident frames the head gets right pass both), never on corrupted ones.
 
 Per frame it costs one (D × D) matrix–vector product (the whitening) and K distances.
 Saved as ``density.npz`` in the run folder (:func:`save_density`, :func:`load_density`).
@@ -37,6 +43,7 @@ __all__ = [
     "DENSITY_FILE",
     "FeatureDensity",
     "choose_threshold",
+    "choose_thresholds",
     "fit_density",
     "ledoit_wolf",
     "load_density",
@@ -58,6 +65,7 @@ class FeatureDensity:
     centres: np.ndarray
     threshold: float | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    min_norm: float | None = None
 
     def __post_init__(self) -> None:
         self.whiten = np.ascontiguousarray(self.whiten, dtype=np.float32)
@@ -69,6 +77,8 @@ class FeatureDensity:
             raise ValueError(f"centres must be (K, {d}); got {self.centres.shape}")
         if self.threshold is not None and not (np.isfinite(self.threshold) and self.threshold > 0):
             raise ValueError(f"threshold must be a positive number; got {self.threshold}")
+        if self.min_norm is not None and not (np.isfinite(self.min_norm) and self.min_norm >= 0):
+            raise ValueError(f"min_norm must be a number ≥ 0; got {self.min_norm}")
 
     @property
     def dim(self) -> int:
@@ -84,13 +94,24 @@ class FeatureDensity:
         out: np.ndarray = d2.min(axis=-1).astype(np.float64) / self.dim
         return out
 
-    def passes(self, distance: np.ndarray | float) -> np.ndarray:
-        """True where the distance is within the gate (everything without a threshold)."""
+    def passes(
+        self, distance: np.ndarray | float, norm: np.ndarray | float | None = None
+    ) -> np.ndarray:
+        """True where the distance (and the feature norm, when given and a floor is set)
+        is within the gate; everything passes without a threshold."""
         d = np.asarray(distance, dtype=np.float64)
-        if self.threshold is None:
-            return np.ones(d.shape, dtype=bool)
-        out: np.ndarray = d <= self.threshold
+        out: np.ndarray = np.ones(d.shape, dtype=bool)
+        if self.threshold is not None:
+            out &= d <= self.threshold
+        if self.min_norm is not None and norm is not None:
+            out &= np.asarray(norm, dtype=np.float64) >= self.min_norm
         return out
+
+    def gate(self, feats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(..., D) features → (feature distance, in distribution)."""
+        d = self.distance(feats)
+        n = np.linalg.norm(np.asarray(feats, dtype=np.float64), axis=-1)
+        return d, self.passes(d, n)
 
 
 def ledoit_wolf(x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -148,6 +169,27 @@ def choose_threshold(distance: np.ndarray, keep: float) -> float:
     return float(np.quantile(d, keep, method="higher"))
 
 
+def choose_thresholds(
+    distance: np.ndarray, norm: np.ndarray, keep: float, *, norm_share: float = 0.5
+) -> tuple[float, float]:
+    """(distance threshold, norm floor) under which a share ``keep`` of the frames pass
+    both: the norm floor is the ``norm_share · (1 − keep)`` quantile of ``norm``, the
+    distance threshold the smallest that then lets ``keep`` of all frames through."""
+    d = np.asarray(distance, dtype=np.float64).reshape(-1)
+    n = np.asarray(norm, dtype=np.float64).reshape(-1)
+    if not 0.0 < keep <= 1.0:
+        raise ValueError(f"keep must lie in (0, 1]; got {keep}")
+    if d.size == 0 or d.shape != n.shape or not (np.isfinite(d).all() and np.isfinite(n).all()):
+        raise ValueError("need finite distances and norms of the same frames to choose thresholds")
+    floor = float(np.quantile(n, norm_share * (1.0 - keep), method="lower"))
+    ok = np.sort(d[n >= floor])
+    need = int(np.ceil(keep * d.size - 1e-9))
+    if need > ok.size:  # ties at the floor: cannot keep more than pass it
+        need = ok.size
+    thr = float(ok[max(need, 1) - 1])
+    return thr, floor
+
+
 def save_density(run_dir: Path, density: FeatureDensity) -> Path:
     """Write ``density.npz`` into ``run_dir`` (atomically)."""
     import io
@@ -159,6 +201,7 @@ def save_density(run_dir: Path, density: FeatureDensity) -> Path:
         whiten=density.whiten,
         centres=density.centres,
         threshold=np.float64(np.nan if density.threshold is None else density.threshold),
+        min_norm=np.float64(np.nan if density.min_norm is None else density.min_norm),
         info=np.asarray(json.dumps(density.info)),
     )
     path = Path(run_dir) / DENSITY_FILE
@@ -173,11 +216,13 @@ def load_density(path: Path) -> FeatureDensity:
             if int(z["format"]) != _FORMAT:
                 raise ValueError(f"format {int(z['format'])}, this version reads {_FORMAT}")
             thr = float(z["threshold"])
+            floor = float(z["min_norm"]) if "min_norm" in z else float("nan")
             return FeatureDensity(
                 whiten=z["whiten"],
                 centres=z["centres"],
                 threshold=None if not np.isfinite(thr) else thr,
                 info=json.loads(str(z["info"])),
+                min_norm=None if not np.isfinite(floor) else floor,
             )
     except (OSError, KeyError, ValueError, json.JSONDecodeError) as e:
         raise ValueError(f"{path} is not a density file written by grasp ({e})") from e

@@ -183,11 +183,14 @@ class BayesianRecognizer:
         m = summarize(sample_probs, logvar)
         tc = time.perf_counter()
         p_cal = float(self._calibrate(m)[()])
+        tg = time.perf_counter()
         distance, familiar = self._gate(x[: self.config.feature_dim])
         te = time.perf_counter()
         lat = dict(latency or {})
         lat["head"] = (tc - th) * 1e3
-        lat["calibration"] = (te - tc) * 1e3
+        lat["calibration"] = (tg - tc) * 1e3
+        if self.density is not None:
+            lat["density"] = (te - tg) * 1e3
         lat["total"] = (te - t0) * 1e3
         probs = m.probs
         target = int(np.argmax(probs))
@@ -292,8 +295,7 @@ class BayesianRecognizer:
         if self.density is None:
             shape = np.shape(feats)[:-1]
             return np.full(shape, np.nan), np.ones(shape, dtype=bool)
-        d = self.density.distance(feats)
-        return d, self.density.passes(d)
+        return self.density.gate(feats)
 
 
 def _check_frame(rgb: np.ndarray) -> None:

@@ -3,10 +3,12 @@
 The Gaussian (:mod:`models.inference.density`) is fitted on the backbone features of
 the run's training split — every ``every``-th frame, which is plenty for 4 means and a
 shrunk covariance and spares the backbone most of the split — with the trials' targets
-as classes. The threshold is chosen on the clean validation split: the smallest feature
-distance that lets ``keep`` (default 95 %) of the evident validation frames the head
-gets right through, so the gate costs at most 1 − ``keep`` of the clean frames on which
-autonomy should act. Corrupted frames are never used to place it.
+as classes. The thresholds are chosen on the clean validation split: a floor on the
+feature norm at the ``norm_share · (1 − keep)`` quantile (default: half of the frames the
+gate may cost) and the smallest feature distance that then lets ``keep`` (default 95 %)
+of the evident validation frames the head gets right through both, so the gate costs at
+most 1 − ``keep`` of the clean frames on which autonomy should act. Corrupted frames are
+never used to place them.
 """
 
 from __future__ import annotations
@@ -20,7 +22,12 @@ from typing import Any
 import numpy as np
 
 from core.errors import UserError
-from models.inference.density import FeatureDensity, choose_threshold, fit_density
+from models.inference.density import (
+    FeatureDensity,
+    choose_threshold,
+    choose_thresholds,
+    fit_density,
+)
 
 __all__ = ["GateReport", "fit_gate", "subsampled_features"]
 
@@ -87,6 +94,7 @@ def subsampled_features(
 class GateReport:
     train_frames: int
     threshold: float
+    min_norm: float | None
     keep: float
     val_frames: int  # evident right validation frames the threshold was chosen on
     val_pass_evident_right: float
@@ -96,6 +104,7 @@ class GateReport:
         return {
             "train_frames": self.train_frames,
             "threshold": self.threshold,
+            "min_norm": self.min_norm,
             "keep": self.keep,
             "val_frames": self.val_frames,
             "val_pass_evident_right": self.val_pass_evident_right,
@@ -112,6 +121,7 @@ def fit_gate(
     val_evident: np.ndarray,
     *,
     keep: float = 0.95,
+    norm_share: float = 0.5,
 ) -> tuple[FeatureDensity, GateReport]:
     """The density of the training features with its threshold placed on the clean
     validation frames (see the module docstring). Frames of undefined targets (−1) are
@@ -120,14 +130,21 @@ def fit_gate(
     known = t >= 0
     dens = fit_density(np.asarray(train_feats)[known], t[known], num_classes)
     d = dens.distance(val_feats)
+    norm = np.linalg.norm(np.asarray(val_feats, dtype=np.float64), axis=1)
     sel = np.asarray(val_right, dtype=bool) & np.asarray(val_evident, dtype=bool)
     if not sel.any():
         raise UserError("no evident validation frame is recognised correctly: no gate to place")
-    dens.threshold = choose_threshold(d[sel], keep)
-    passes = dens.passes(d)
+    if norm_share > 0:
+        dens.threshold, dens.min_norm = choose_thresholds(
+            d[sel], norm[sel], keep, norm_share=norm_share
+        )
+    else:
+        dens.threshold = choose_threshold(d[sel], keep)
+    passes = dens.passes(d, norm)
     report = GateReport(
         train_frames=int(known.sum()),
         threshold=float(dens.threshold),
+        min_norm=dens.min_norm,
         keep=float(keep),
         val_frames=int(sel.sum()),
         val_pass_evident_right=float(passes[sel].mean()),

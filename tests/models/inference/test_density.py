@@ -10,6 +10,7 @@ from models.inference.density import (
     DENSITY_FILE,
     FeatureDensity,
     choose_threshold,
+    choose_thresholds,
     fit_density,
     ledoit_wolf,
     load_density,
@@ -63,6 +64,33 @@ def test_choose_threshold_keeps_the_share_asked_for() -> None:
         choose_threshold(np.array([np.nan]), 0.9)
 
 
+def test_choose_thresholds_keeps_the_share_through_both_tests() -> None:
+    rng = np.random.default_rng(0)
+    d, n = rng.exponential(size=2000), rng.normal(25, 2, size=2000)
+    thr, floor = choose_thresholds(d, n, 0.95, norm_share=0.5)
+    assert np.mean(n < floor) <= 0.025 + 1e-9
+    both = (d <= thr) & (n >= floor)
+    assert np.mean(both) >= 0.95 and np.mean((d < thr) & (n >= floor)) < 0.95
+    with pytest.raises(ValueError, match="same frames"):
+        choose_thresholds(d, n[:10], 0.95)
+
+
+def test_a_frame_must_pass_both_the_distance_and_the_norm_floor() -> None:
+    x, y = _clusters(3000, 8, 0)
+    x = x + 10.0  # positive features, far from the origin, like pooled activations
+    dens = fit_density(x, y, 3)
+    held, _ = _clusters(500, 8, 1)
+    held = held + 10.0
+    d, n = dens.distance(held), np.linalg.norm(held, axis=1)
+    dens.threshold, dens.min_norm = choose_thresholds(d, n, 0.95)
+    assert dens.gate(held)[1].mean() >= 0.95
+    near = np.array([dens.threshold / 2])
+    assert dens.passes(near, np.array([dens.min_norm + 1.0])).all()
+    assert not dens.passes(near, np.array([dens.min_norm - 1.0])).any()  # too faint
+    assert not dens.passes(np.array([dens.threshold * 2]), np.array([1e6])).any()  # too far
+    assert not dens.gate(0.6 * held)[1].any()  # the same views with the activations faded
+
+
 def test_fit_refuses_bad_input() -> None:
     x, y = _clusters(50, 4, 0)
     with pytest.raises(ValueError, match="at least 2 frames"):
@@ -76,10 +104,10 @@ def test_fit_refuses_bad_input() -> None:
 def test_file_round_trip_and_a_bad_file(tmp_path: Path) -> None:
     x, y = _clusters(500, 6, 0)
     dens = fit_density(x, y, 3)
-    dens.threshold = 1.7
+    dens.threshold, dens.min_norm = 1.7, 3.0
     save_density(tmp_path, dens)
     back = load_density(tmp_path / DENSITY_FILE)
-    assert back.threshold == 1.7 and back.info == dens.info
+    assert back.threshold == 1.7 and back.min_norm == 3.0 and back.info == dens.info
     assert np.array_equal(back.distance(x[:20]), dens.distance(x[:20]))
     (tmp_path / "bad.npz").write_bytes(b"not a file")
     with pytest.raises(ValueError, match="not a density file"):
@@ -100,6 +128,7 @@ def test_the_recognizer_gates_frames_far_from_the_training_features(tmp_path: Pa
     rec.reset()
     e_near, e_far = rec.step_features(near), rec.step_features(far)
     assert np.isfinite(e_near.feature_distance) and np.isfinite(e_far.feature_distance)
+    assert "density" in e_far.latency_ms
     assert e_far.feature_distance > dens.threshold
     assert e_far.in_distribution is False
     batch = np.stack([near, far]).astype(np.float32)
