@@ -466,25 +466,33 @@ def _stall_main_thread(page: Any, ms: int) -> None:
 
 
 def test_heartbeats_keep_their_pace_while_the_page_is_busy(
-    page: Any, base_url: str, served: Served
+    page: Any, web_dist: Path, tmp_path: Path
 ) -> None:
     """A 600 ms stall of the page's main thread (heavy drawing) no longer lets the
-    server's 250 ms fail-safe release a held key: the heartbeats come from a worker."""
+    server's fail-safe release a held key: the heartbeats come from a worker.
+
+    The fail-safe here is 450 ms, not the default 250 ms: still shorter than the stall (a
+    heartbeat sent by the main thread would come too late), with room for a loaded
+    machine to delay the worker's 100 ms heartbeats (at 250 ms, a run with other jobs on
+    both cores saw the key released)."""
     from playwright.sync_api import expect
 
-    _hold_right_in_manual_mode(page, base_url)
-    _stall_main_thread(page, 600)
-    before = deg(page, "wrist-commanded")
-    page.wait_for_function(
-        "d => Number(document.querySelector('[data-testid=wrist-commanded]').dataset.deg) > d + 3",
-        arg=before,
-        timeout=TIMEOUT_MS,
-    )
-    held = tid(page, "held-keys")
-    expect(held).not_to_have_attribute("data-server-released", "right")
-    assert "right" in served.console.unit.held_keys
-    page.keyboard.up("ArrowRight")
-    expect(held).to_have_attribute("data-held", "")
+    with _served(web_dist, tmp_path, heartbeat_timeout_s=0.45) as s:
+        browser_login(page, s.url, s.token)
+        _hold_right_in_manual_mode(page, s.url)
+        _stall_main_thread(page, 600)
+        before = deg(page, "wrist-commanded")
+        page.wait_for_function(
+            "d => Number(document.querySelector('[data-testid=wrist-commanded]')"
+            ".dataset.deg) > d + 3",
+            arg=before,
+            timeout=TIMEOUT_MS,
+        )
+        held = tid(page, "held-keys")
+        expect(held).not_to_have_attribute("data-server-released", "right")
+        assert "right" in s.console.unit.held_keys
+        page.keyboard.up("ArrowRight")
+        expect(held).to_have_attribute("data-held", "")
 
 
 def test_a_key_the_server_released_is_shown_and_pressed_again(
