@@ -68,6 +68,7 @@ DEFAULT_WEB_DIST = ROOT / "web" / "dist"
 DEFAULT_DATABASE = ROOT / "data" / "console.db"
 DEFAULT_DATABASE_URL = f"sqlite:///{DEFAULT_DATABASE}"
 DEFAULT_RECORDINGS = ROOT / "data" / "recordings"
+DEFAULT_RUNS = ROOT / "runs"
 
 _config_file: ContextVar[dict[str, Any] | None] = ContextVar("_config_file", default=None)
 
@@ -172,6 +173,11 @@ class ConsoleConfig(BaseSettings):
         le=86_400.0,
         description="release the control lease when its holder has had no control "
         "connection this long (0: never)",
+    )
+    runs_dir: Path = Field(
+        DEFAULT_RUNS,
+        description="folder of run folders (grasp adapt, grasp train) the console's model "
+        "picker lists and can switch to",
     )
     recordings_dir: Path = Field(
         DEFAULT_RECORDINGS, description="MCAP recordings: every study session, free runs"

@@ -157,8 +157,10 @@ JSON_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
                 "suspend_s": _num(False),
                 "hysteresis": _num(False),
                 "dwell_frames": {"type": "integer"},
+                "run": _STR,
             },
-            "Console settings in force (at the start and on each change)",
+            "Console settings in force (at the start and on each change), with the run "
+            "folder the recognizer comes from (null: the shipped model)",
         ),
     ),
     "/study": (

@@ -133,6 +133,8 @@ class PlaybackBackend(Listeners):
             self.class_names = tuple(t.name for t in self.targets)
         self.rate_hz = float(meta.get("rate_hz", 30.0))
         first = next((s.settings for s in self._steps if s.settings), None)
+        if first is not None:  # the recorded run folder ("run") is no wire setting
+            first = {k: v for k, v in first.items() if k in Settings.model_fields}
         self._settings = Settings.model_validate(
             first or json.loads(meta.get("settings", "null")) or _DEFAULT_SETTINGS
         )

@@ -18,6 +18,12 @@ def _pose_of(console: Any) -> Any:
     return director.forearm_pose if director is not None else None
 
 
+def settings_with_run(console: Any) -> dict[str, Any]:
+    """The settings in force and the run folder the recognizer comes from (``run``, None
+    for the shipped model): what ``/settings`` records, so a switch of run is in the file."""
+    return {**console.get_settings().model_dump(), "run": getattr(console, "run", None)}
+
+
 def build_recording(
     console: Any, config: Any, *, study: Any = None, auth: Any = None
 ) -> ConsoleRecording:
@@ -49,7 +55,7 @@ def build_recording(
     rec = ConsoleRecording(
         config.recordings_dir,
         pose_of=_pose_of(console),
-        settings_of=console.get_settings,
+        settings_of=lambda: settings_with_run(console),
         scene=scene,
         metadata=metadata,
         camera_format=config.record_camera,

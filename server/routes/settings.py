@@ -1,11 +1,14 @@
-"""``GET``/``PUT /api/settings``."""
+"""``GET``/``PUT /api/settings``; the run folders the console can switch to (``GET
+/api/settings/runs``, ``PUT /api/settings/run``)."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
+from pydantic import BaseModel, ConfigDict, Field
 
 from core.errors import UserError
 from server.auth.deps import AuthDep, CurrentUser, Writer
@@ -88,3 +91,102 @@ def _held_by_session(request: Request) -> str | None:
         f"them, so its time follows the protocol. Stop the session to change them (with "
         f"fewer than six marks it is incomplete: redo it); STOP still halts the arm."
     )
+
+
+# ------------------------------------------------------------------- run folders
+
+
+class RunInfo(BaseModel):
+    """One run folder under ``runs_dir`` the console can switch to."""
+
+    name: str
+    kind: str
+    classes: list[str]
+    adapted_from: str | None = Field(description="the run it was adapted from (grasp adapt)")
+    model_card: bool = Field(description="the folder has a MODEL_CARD.md")
+    eval_accuracy: float | None = Field(description="accuracy on its evaluation recordings")
+    eval_ece: float | None = Field(description="ECE of p̂ on its evaluation recordings")
+
+
+class Runs(BaseModel):
+    """``GET /api/settings/runs``."""
+
+    runs_dir: str
+    active: str | None = Field(description="the run in use; null: the shipped model")
+    model: str = Field(description="head kind of the recognizer in use")
+    runs: list[RunInfo]
+
+
+class RunChoice(BaseModel):
+    """``PUT /api/settings/run``: a run folder's name, or null for the shipped model."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
+
+    run: str | None = Field(max_length=128)
+
+
+def _runs_dir(console: Any) -> Path:
+    config = getattr(console, "config", None)
+    if config is None or getattr(config, "runs_dir", None) is None:
+        raise HTTPException(status_code=409, detail="this console runs no run folders")
+    return Path(config.runs_dir)
+
+
+@router.get("/settings/runs", response_model=Runs)
+async def get_runs(console: ConsoleDep, user: CurrentUser) -> Runs:
+    """The run folders under the configured ``runs_dir`` the model picker offers."""
+    from server.runtime.runs import list_runs
+
+    root = _runs_dir(console)
+    found = await run_in_threadpool(list_runs, root)
+    return Runs(
+        runs_dir=str(root),
+        active=getattr(console, "run", None),
+        model=console.get_settings().model,
+        runs=[RunInfo(**r) for r in found],
+    )
+
+
+@router.put(
+    "/settings/run",
+    response_model=Settings,
+    responses={
+        403: {"description": "observers may not change the model"},
+        409: {"description": "the run cannot be loaded, or a study session runs; nothing changed"},
+    },
+)
+async def put_run(
+    choice: RunChoice, console: ConsoleDep, user: Writer, auth: AuthDep, request: Request
+) -> Settings:
+    """Switch the recognizer to a run folder under ``runs_dir`` (``null``: back to the
+    shipped model). Audited (``model.switch``) and recorded (``/settings`` names the run)."""
+    before = getattr(console, "run", None)
+    if choice.run == before:
+        return console.get_settings()
+    held = _held_by_session(request)
+    if held is not None:
+        await run_in_threadpool(
+            auth.audit.write,
+            "settings.refused",
+            user.username,
+            wanted={"run": choice.run},
+            reason=held,
+        )
+        raise HTTPException(status_code=409, detail=held)
+    select = getattr(console, "select_run", None)
+    if select is None:
+        raise HTTPException(status_code=409, detail="this console cannot switch its model")
+    _runs_dir(console)
+    kind_before = console.get_settings().model
+    try:
+        after = await select(choice.run)
+    except UserError as e:
+        raise HTTPException(status_code=409, detail=str(e)) from None
+    await run_in_threadpool(
+        auth.audit.write,
+        "model.switch",
+        user.username,
+        run={"from": before, "to": choice.run},
+        model={"from": kind_before, "to": after.model},
+    )
+    return after

@@ -10,7 +10,7 @@ from pathlib import Path
 from core.errors import UserError
 from models.inference.estimate import Recognizer
 from server.control.director import default_targets
-from server.runtime.console import Console, RecognizerLoader
+from server.runtime.console import Console, RecognizerLoader, RunLoader
 from server.settings import ConsoleConfig
 from server.wire.protocol import ModelName, TargetInfo
 
@@ -39,6 +39,22 @@ def recognizer_loader(config: ConsoleConfig) -> RecognizerLoader:
         rec: Recognizer = load_recognizer(
             run_dir, seed=config.seed, runtime=config.backbone_runtime
         )
+        return rec
+
+    return load
+
+
+def run_loader(config: ConsoleConfig) -> RunLoader:
+    """Loads the recognizer of a run folder under ``config.runs_dir`` by its name
+    (``UserError`` naming what is wrong: see :func:`server.runtime.runs.run_dir`)."""
+
+    def load(name: str) -> Recognizer:
+        from models.inference.recognizer import load_recognizer
+        from server.runtime.runs import run_dir
+
+        path = run_dir(config.runs_dir, name)
+        log.info("loading the recognizer of run %s from %s", name, path)
+        rec: Recognizer = load_recognizer(path, seed=config.seed, runtime=config.backbone_runtime)
         return rec
 
     return load
@@ -81,6 +97,7 @@ def build_console(config: ConsoleConfig, *, require_model: bool = True) -> Conso
         bus=devices.bus,
         recognizer=recognizer,
         load_recognizer=loader,
+        load_run=run_loader(config),
         targets=targets,
         arm=devices.sim_arm,
         slot_of_target=slots,

@@ -45,10 +45,13 @@ from server.wire.protocol import (
     StopRun,
     TargetInfo,
 )
+from server.wire.vocabulary import MODEL_NAMES
 
 log = logging.getLogger(__name__)
 
 RecognizerLoader = Callable[[ModelName], Recognizer]
+#: Loads the recognizer of a run folder, by its name under ``runs_dir``.
+RunLoader = Callable[[str], Recognizer]
 
 
 #: Where clients load the 3-D view: proxied by the web server (the same origin).
@@ -74,10 +77,15 @@ class Console(Listeners):
         slot_of_target: Sequence[int] | None = None,
         trajectory: TrajectoryFactory = human_reach,
         clock: Callable[[], float] = time.monotonic,
+        load_run: RunLoader | None = None,
     ) -> None:
         self.config = config
         self.targets = list(targets)
         self._load_recognizer = load_recognizer
+        self._load_run = load_run
+        #: The run folder (a name under ``config.runs_dir``) the recognizer comes from;
+        #: None: the shipped model of ``settings.model``.
+        self.run: str | None = None
         self._clock = clock
         self._started_at = clock()
         self._lock = threading.Lock()
@@ -249,8 +257,41 @@ class Console(Listeners):
                     self.recognizer = recognizer
                     self.loop.recognizer = recognizer
                     self.loop.request_reset()
+                    self.run = None  # the shipped model of the new kind
                 self._settings = new
             log.info("settings: %s", new.model_dump())
+            return new
+
+    async def select_run(self, run: str | None) -> Settings:
+        """Switch the recognizer to the run folder ``run`` under ``config.runs_dir`` (None:
+        back to the shipped model of the current kind). The run is loaded first: when it
+        cannot be (missing, another kind of head, other classes) nothing changes
+        (``UserError``). ``settings.model`` becomes the run's head kind."""
+        async with self._model_lock:
+            cur = self._settings
+            if run is None:
+                recognizer = await asyncio.to_thread(self._load_recognizer, cur.model)
+            else:
+                if self._load_run is None:
+                    raise UserError("this console cannot load run folders")
+                recognizer = await asyncio.to_thread(self._load_run, run)
+            names = tuple(recognizer.class_names)
+            if names != self.class_names:
+                raise UserError(
+                    f"run {run} knows classes {names}, the console runs with "
+                    f"{self.class_names}; adapt a run of the same classes"
+                )
+            kind = recognizer.model_name
+            if kind not in MODEL_NAMES:
+                raise UserError(f"run {run} is a {kind} head; the console runs bmlp or bgru")
+            new = cur.model_copy(update={"model": kind})
+            with self._lock:
+                self.recognizer = recognizer
+                self.loop.recognizer = recognizer
+                self.loop.request_reset()
+                self._settings = new
+                self.run = run
+            log.info("recognizer: %s (%s)", run or f"shipped {kind}", kind)
             return new
 
     def control(

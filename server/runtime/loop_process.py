@@ -259,6 +259,16 @@ def _loop_main(
                 except Exception as e:
                     log.exception("settings change failed")
                     send(("settings", req, None, f"{type(e).__name__}: {e}"))
+            elif kind == "run":
+                _, req, name = msg
+                try:
+                    got = asyncio.run(console.select_run(name))
+                    send(("settings", req, got.model_dump(), None))
+                except UserError as e:
+                    send(("settings", req, None, str(e)))
+                except Exception as e:
+                    log.exception("switching to run %s failed", name)
+                    send(("settings", req, None, f"{type(e).__name__}: {e}"))
             elif kind == "stop":
                 break
     finally:
@@ -336,6 +346,9 @@ class LoopProcess(Listeners):
         #: the emergency stop as this side last sent it (the child's console mirrors it)
         self._estop = False
         self.model: str | None = None
+        #: The run folder under ``runs_dir`` the loop process's recognizer comes from; None:
+        #: the shipped model.
+        self.run: str | None = None
         self._health: Health | None = None
         self._pose: Any = None
         self._released: dict[str, set[str]] = {}
@@ -523,9 +536,15 @@ class LoopProcess(Listeners):
         self._notify_loop("up", {"reason": why, "gap_s": gap, "restarts": self.restarts})
 
     def _apply_settings_directly(self, settings: Settings) -> None:
-        """Give a new loop process the settings in force (before its reader runs)."""
+        """Give a new loop process the settings in force, and the run folder its
+        recognizer came from (before its reader runs)."""
+        if self.run is not None:
+            self._answer_directly(("run", 0, self.run))
         update = SettingsUpdate.model_validate(settings.model_dump())
-        self._conn.send(("settings", 0, update))
+        self._answer_directly(("settings", 0, update))
+
+    def _answer_directly(self, request: tuple[Any, ...]) -> None:
+        self._conn.send(request)
         deadline = time.monotonic() + START_TIMEOUT_S
         while True:
             left = deadline - time.monotonic()
@@ -678,7 +697,30 @@ class LoopProcess(Listeners):
                 got = await asyncio.wait_for(fut, START_TIMEOUT_S)
             finally:
                 self._pending.pop(req, None)
+            new = Settings.model_validate(got)
+            if new.model != self._settings.model:
+                self.run = None  # the loop process loaded the shipped model of the new kind
+            self._settings = new
+            return self._settings
+
+    async def select_run(self, run: str | None) -> Settings:
+        """The loop process's recognizer from run folder ``run`` (None: the shipped one)."""
+        if self._model_lock is None:
+            self._model_lock = asyncio.Lock()
+        async with self._model_lock:
+            if self._dead is not None:
+                raise UserError(f"the model cannot change: {self._dead}")
+            loop = asyncio.get_running_loop()
+            fut: asyncio.Future[Any] = loop.create_future()
+            req = next(self._ids)
+            self._pending[req] = (loop, fut)
+            self._send(("run", req, run))
+            try:
+                got = await asyncio.wait_for(fut, START_TIMEOUT_S)
+            finally:
+                self._pending.pop(req, None)
             self._settings = Settings.model_validate(got)
+            self.run = run
             return self._settings
 
     def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:

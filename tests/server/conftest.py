@@ -155,6 +155,7 @@ def make_console(
     *,
     names: tuple[str, ...] = ("bottle", "box", "mug"),
     loader: Callable[[str], Any] | None = None,
+    load_run: Callable[[str], Any] | None = None,
     **config: Any,
 ) -> tuple[Console, FakeArm]:
     cfg = ConsoleConfig(viser=False, **{"rate_hz": 60.0, **config})
@@ -177,6 +178,7 @@ def make_console(
         targets=targets,
         arm=arm,
         trajectory=lambda slot, rng: ("reach", slot),
+        load_run=load_run,
     )
     return console, arm
 
