@@ -30,8 +30,9 @@ at least ``seconds``). For each phase it reports
   monotonic clock). The server releases the key ``heartbeat_timeout_s`` after the
   last input; the claimed bound is that plus one loop cycle. p50/p95/max, how many
   exceed the bound, and *early releases*: an ack of a message sent while the key was
-  held reported the key released, or the wrist stopped before the client went silent
-  (a live key released: its heartbeats reached the loop too late);
+  held reported the key released, or the wrist stopped less than
+  ``heartbeat_timeout_s`` after the client's last message (so the loop released the
+  key before that message reached it: a live key released, its heartbeats were late);
 * the heartbeat round trip (sent → its ack received): what the web process adds before
   an input reaches the loop, at most;
 * the legitimate logins: tries, successes (HTTP 200) and their p95 time.
@@ -124,8 +125,17 @@ async def _load(
 
 
 def _load_main(
-    base: str, token: str, flooders: int, observers: int, ready: Any, stop: Any, out: Any
+    base: str,
+    token: str,
+    flooders: int,
+    observers: int,
+    ready: Any,
+    stop: Any,
+    out: Any,
+    nice: int = 0,
 ) -> None:
+    if nice:
+        os.nice(nice)  # raising one's own niceness needs no privilege
     out.put(asyncio.run(_load(base, token, flooders, observers, ready, stop)))
 
 
@@ -198,7 +208,7 @@ def _last_change(ticks: list[tuple[float, float]], since: float) -> float:
 
 
 async def _deadman_trials(
-    ws_base: str, token: str, trials: int, hold_s: float, heartbeat_s: float
+    ws_base: str, token: str, trials: int, hold_s: float, heartbeat_s: float, timeout_s: float
 ) -> dict[str, Any]:
     q = f"?access_token={token}"
     stops: list[float] = []
@@ -242,7 +252,9 @@ async def _deadman_trials(
                 live = [
                     k for at, keys in acks.released[n_released:] if at <= silent_at for k in keys
                 ]
-                if stop < 0 or key in live:
+                # Released sooner than the timeout after the last message: the loop had
+                # not got that message yet, so it released a key whose client was alive.
+                if stop < timeout_s or key in live:
                     early.append(i)
                 await _send(ctl, acks, {"type": "keyup", "key": key})
                 while acks.sent:  # every ack in, so the next trial starts clean
@@ -295,6 +307,7 @@ async def _operator(p: dict[str, Any]) -> dict[str, Any]:
             p["trials"],
             p["hold_s"],
             p["heartbeat_s"],
+            p["timeout_s"],
         )
     finally:
         stop.set()
@@ -412,12 +425,15 @@ def run_load_bench(
     checkpoints: Path | None = None,
     model: ModelName = "bmlp",
     in_process: bool = False,
+    load_nice: int = 0,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Run the benchmark; returns the report as a dict (see the module docstring).
     ``in_process`` runs the loop as a thread of the web server's process (as before
     ``server.runtime.loop_process``), for comparison; ``overrides`` are more console
-    config fields (e.g. ``loop_nice``)."""
+    config fields (e.g. ``loop_nice``). ``load_nice``: the load process runs at this
+    niceness (e.g. 10: its clients stand for other machines, and their own CPU time
+    then does not compete with the console's)."""
     from server.app import ServerThread, create_app
     from server.auth.service import Auth
     from server.bench.console import bench_backend
@@ -446,7 +462,7 @@ def run_load_bench(
     ready, stop, out = ctx.Event(), ctx.Event(), ctx.Queue()
     proc = ctx.Process(
         target=_load_main,
-        args=(server.url, obs_token, flooders, observers, ready, stop, out),
+        args=(server.url, obs_token, flooders, observers, ready, stop, out, load_nice),
         name="grasp-bench-load",
         daemon=True,
     )
@@ -461,6 +477,7 @@ def run_load_bench(
             "hold_s": hold_s,
             "heartbeat_s": heartbeat_s,
             "login_every_s": login_every_s,
+            "timeout_s": console.config.heartbeat_timeout_s,
         }
 
     period = 1.0 / rate_hz
@@ -497,6 +514,8 @@ def run_load_bench(
         "observers": observers,
         "recognizer": model_name,
         "loop": "thread of the web process" if in_process else "own process",
+        "loop_nice": console.config.loop_nice,
+        "load_nice": load_nice,
         "heartbeat_timeout_s": console.config.heartbeat_timeout_s,
         "heartbeat_s": heartbeat_s,
         "hold_s": hold_s,
@@ -558,7 +577,8 @@ def format_report(r: dict[str, Any]) -> str:
             *_phase_lines("idle", r["idle"], bound),
             f"load: {r['flooders']} login-flood clients ({r['logins_per_s']:.0f} logins/s; "
             f"{statuses}), {r['observers']} telemetry observers "
-            f"({r['observer_rate_hz']:.1f} msg/s each)",
+            f"({r['observer_rate_hz']:.1f} msg/s each); loop process niceness "
+            f"{r['loop_nice']:+d}, load process {r['load_nice']:+d}",
             *_phase_lines("under load", r["load"], bound),
             f"loop rate ratio (load / idle): {r['loop_rate_ratio']:.3f}",
             *([f"load process errors: {r['load_errors']}"] if r["load_errors"] else []),

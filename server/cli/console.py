@@ -295,6 +295,8 @@ def cmd_bench_load(args: argparse.Namespace) -> int:
         raise UserError("--idle-seconds must be >= 0, e.g. --idle-seconds 5")
     if not 0 < args.heartbeat_ms <= 1000:
         raise UserError("--heartbeat-ms must be in (0, 1000], e.g. --heartbeat-ms 100")
+    if not -20 <= args.loop_nice <= 19 or not 0 <= args.load_nice <= 19:
+        raise UserError("--loop-nice must be in [-20, 19] and --load-nice in [0, 19]")
     report = run_load_bench(
         seconds=args.seconds,
         idle_seconds=args.idle_seconds,
@@ -303,6 +305,8 @@ def cmd_bench_load(args: argparse.Namespace) -> int:
         trials=args.trials,
         idle_trials=args.idle_trials,
         heartbeat_s=args.heartbeat_ms / 1e3,
+        load_nice=args.load_nice,
+        loop_nice=args.loop_nice,
         rate_hz=args.rate_hz,
         checkpoints=args.checkpoints,
         model=args.model,
@@ -448,6 +452,20 @@ def register(sub: Commands) -> None:
         type=float,
         default=100.0,
         help="heartbeat interval of the control client (the page sends one every 100 ms)",
+    )
+    p.add_argument(
+        "--loop-nice",
+        type=int,
+        default=-5,
+        metavar="N",
+        help="niceness change of the loop process (loop_nice; below 0 needs privilege)",
+    )
+    p.add_argument(
+        "--load-nice",
+        type=int,
+        default=0,
+        metavar="N",
+        help="niceness of the load process (e.g. 10: its clients stand for other machines)",
     )
     p.add_argument(
         "--in-process",
