@@ -7,10 +7,11 @@ import json
 import logging
 import signal
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from core.cliargs import Commands, HelpFormatter, add_seed
+from core.cliargs import Commands, HelpFormatter, add_seed, seed_int
 from core.errors import UserError
 from server.wire.vocabulary import MODEL_NAMES
 
@@ -138,9 +139,37 @@ def _overrides(args: argparse.Namespace, **fixed: Any) -> dict[str, Any]:
     return out
 
 
-def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
+@dataclass(frozen=True)
+class ScriptedStart:
+    """A scripted run of simulated reaches started with the console (``grasp demo
+    --scripted-run N``); ``exit_after`` stops the console when its last reach ends."""
+
+    reaches: int
+    seed: int = 0
+    exit_after: bool = False
+
+
+def _watch_run(console: Any, stop: threading.Event) -> None:
+    """Set ``stop`` once the scripted run has reached and no reach is active any more
+    (the reaches of a run follow each other without a gap)."""
+    seen_active = False
+    while not stop.wait(0.1):
+        got = console.hub.latest()
+        if got is None:
+            continue
+        active = bool(got[1].reach.active)
+        if active:
+            seen_active = True
+        elif seen_active:
+            log.info("the scripted run has ended; stopping the console")
+            stop.set()
+
+
+def run_console(
+    config: Any, *, banner: bool, demo_login: bool = False, scripted: ScriptedStart | None = None
+) -> int:
     """Build, start and serve the console until interrupted. ``demo_login`` prints a
-    one-time login URL for the local demo user."""
+    one-time login URL for the local demo user; ``scripted`` starts a scripted run."""
     from server.app import ServerThread, create_app
     from server.auth.service import open_auth
     from server.routes.study import attach_study
@@ -224,6 +253,20 @@ def run_console(config: Any, *, banner: bool, demo_login: bool = False) -> int:
             print(f"          (one-time link for the local demo user, valid {ttl} s)", flush=True)
         view = console.viser_url
         print(f"3-D view: {url + view if view else 'off'}", flush=True)
+        if scripted is not None:
+            from server.wire.protocol import ScriptedRun
+
+            ack = console.control(
+                ScriptedRun(type="scripted_run", count=scripted.reaches, seed=scripted.seed),
+                source="",
+            )
+            if not ack.ok:
+                raise UserError(f"the scripted run was refused: {ack.error}")
+            print(f"scripted run of {scripted.reaches} reaches (seed {scripted.seed})", flush=True)
+            if scripted.exit_after:
+                threading.Thread(
+                    target=_watch_run, args=(console, stop), name="run-watch", daemon=True
+                ).start()
         if banner:
             print(
                 "pick a target with the number keys or start a scripted run; "
@@ -250,13 +293,81 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return run_console(load_config(getattr(args, "config", None), _overrides(args)), banner=False)
 
 
+def _sim_world(args: argparse.Namespace) -> dict[str, Any]:
+    """``devices`` for the demo: the simulated arm, with the world the flags ask for."""
+    sim: dict[str, Any] = {}
+    if getattr(args, "background", None) is not None:
+        sim["background"] = args.background
+    if getattr(args, "lighting", None) is not None:
+        sim["lighting"] = args.lighting
+    if getattr(args, "corrupt", None):
+        sim["corruptions"] = list(args.corrupt)
+    return {"kind": "sim", "sim": sim} if sim else {"kind": "sim"}
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from server.settings import load_config
 
     config = load_config(
-        getattr(args, "config", None), _overrides(args, devices="sim", host="127.0.0.1")
+        getattr(args, "config", None), _overrides(args, devices=_sim_world(args), host="127.0.0.1")
     )
-    return run_console(config, banner=True, demo_login=True)
+    from server.wire.protocol import MAX_RUN_LENGTH
+
+    scripted = None
+    if args.scripted_run is not None:
+        if not 1 <= args.scripted_run <= MAX_RUN_LENGTH:
+            raise UserError(f"--scripted-run takes 1 to {MAX_RUN_LENGTH} reaches")
+        scripted = ScriptedStart(args.scripted_run, args.run_seed, args.exit_after_run)
+    elif args.exit_after_run:
+        raise UserError("--exit-after-run needs --scripted-run N")
+    return run_console(config, banner=True, demo_login=True, scripted=scripted)
+
+
+def _corruption_arg(v: str) -> str:
+    from hardware.config import parse_corruptions
+
+    try:
+        parse_corruptions([v])
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return v
+
+
+def _add_world_flags(p: argparse.ArgumentParser) -> None:
+    from sim.names import BACKGROUNDS, HELDOUT_BACKGROUND
+
+    p.add_argument(
+        "--background",
+        choices=BACKGROUNDS,
+        default=None,
+        help=f"the simulated scene's background (bg0; {HELDOUT_BACKGROUND} was never trained on)",
+    )
+    p.add_argument(
+        "--lighting", type=float, default=None, help="scale of the scene's lights (1 = as built)"
+    )
+    p.add_argument(
+        "--corrupt",
+        action="append",
+        type=_corruption_arg,
+        metavar="NAME:SEVERITY",
+        help="a camera corruption on every frame (repeatable, applied in order), e.g. "
+        "jpeg:3 gaussian_noise:2 (names: grasp robustness --help)",
+    )
+    p.add_argument(
+        "--scripted-run",
+        type=int,
+        default=None,
+        metavar="N",
+        help="start a scripted run of N simulated reaches (random targets)",
+    )
+    p.add_argument(
+        "--run-seed", type=seed_int, default=0, help="seed of the scripted run's targets"
+    )
+    p.add_argument(
+        "--exit-after-run",
+        action="store_true",
+        help="stop the console when the scripted run ends (recordings close)",
+    )
 
 
 def cmd_bench_console(args: argparse.Namespace) -> int:
@@ -382,9 +493,12 @@ def register(sub: Commands) -> None:
             "examples:\n"
             "  grasp demo\n"
             "  grasp demo --model bgru --port 8001\n"
+            "  grasp demo --record data/recordings --scripted-run 20 --exit-after-run\n"
+            "  grasp demo --background bg4 --lighting 0.6 --corrupt jpeg:3 --record rec/\n"
         ),
     )
     _add_console_flags(p, devices=False)
+    _add_world_flags(p)
     p.set_defaults(func=cmd_demo)
 
     bsub = sub.group("bench")
