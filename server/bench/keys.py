@@ -1,20 +1,38 @@
-"""``grasp bench keys``: keydown in the browser → servo command, end to end.
+"""``grasp bench keys``: keydown in the browser → servo command, and → the page's telemetry.
 
 The console runs on the simulated arm (shipped recognizer when installed) in manual mode
 behind a real uvicorn on 127.0.0.1 and serves the built web client (``web/dist``). A
-headless Chromium (Playwright) opens the console page logged in as an operator; each
-trial presses → or ← (alternately) and measures, on the machine's monotonic clock, the
-time from the moment the key press is handed to the browser to the first servo command
-that turns the wrist: the tick whose command changed, at the moment its "send" section
-began (tick start + read + infer + control times). The control loop runs in its own
-process as in the product (``--in-process``: a thread of the web process). The path is
-the whole one an operator's key takes: browser event → page → control worker →
-WebSocket → server → loop process → next tick → servo bus.
+headless Chromium (Playwright, software rendering) opens the console page logged in as
+an operator; each trial presses → or ← (alternately) and measures, from the moment the
+key press is handed to the browser:
+
+* **servo**: the first servo command that turns the wrist: the tick whose command
+  changed, at the moment its "send" section began (tick start + read + infer + control
+  times), on the machine's monotonic clock;
+* **page**: the first telemetry message the page receives whose commanded wrist angle
+  differs from the one before the press (what the operator sees move), on the wall
+  clock the browser and this process share (a probe added to the page's telemetry
+  socket records it; the console's own code is unchanged).
+
+The control loop runs in its own process as in the product (``--in-process``: a thread
+of the web process). The path is the whole one an operator's key takes: browser event →
+page → control worker → WebSocket → server → loop process → next tick → servo bus, and
+back over ``/ws/telemetry`` to the page.
+
+``view3d`` runs the console with its 3-D view (Viser, behind ``/viser/``), waits until
+the page's embedded view has drawn, and checks it is on screen. ``hogs`` starts that many
+CPU-burning processes for the run. ``holds`` holds an arrow key for ``hold_s`` seconds
+that many times (the wrist starts at one end of its range) and reports the angle moved
+against ``manual_rate_deg_s`` × ``hold_s`` and every key the server's heartbeat fail-safe
+released while it was still held (the page re-asserts such a key and counts it).
+The first press is made as soon as the page says its sockets are open, before the 3-D
+view has loaded, and is reported apart (``first_*``).
 """
 
 from __future__ import annotations
 
 import logging
+import os
 import secrets
 import tempfile
 import threading
@@ -25,11 +43,62 @@ from typing import Any
 import numpy as np
 
 from core.errors import UserError
+from server.bench.hogs import cpu_hogs
 from server.wire.protocol import ModelName
 
 log = logging.getLogger(__name__)
 
 CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+
+#: Added to the console page before its scripts run: records, for the page's telemetry
+#: socket, when each telemetry message arrived and when the commanded wrist angle first
+#: differed from ``base`` after ``armed`` was set.
+PAGE_PROBE = """
+(() => {
+  if (window.top !== window) return;
+  const Native = window.WebSocket;
+  const probe = { last: null, base: null, armed: false, hit: null, times: [], seqs: [] };
+  window.__keysProbe = probe;
+  class Probed extends Native {
+    constructor(url, protocols) {
+      super(url, protocols);
+      if (!String(url).includes("/ws/telemetry")) return;
+      this.addEventListener("message", (ev) => {
+        if (typeof ev.data !== "string") return;
+        let m;
+        try { m = JSON.parse(ev.data); } catch (e) { return; }
+        if (m.type !== "telemetry") return;
+        const now = performance.timeOrigin + performance.now();
+        probe.times.push(now);
+        probe.seqs.push(m.seq);
+        const deg = m.wrist.commanded_deg;
+        if (probe.armed && deg !== probe.base) { probe.hit = now; probe.armed = false; }
+        probe.last = deg;
+      });
+    }
+  }
+  window.WebSocket = Probed;
+})();
+"""
+
+_ARM = "() => { const p = window.__keysProbe; p.base = p.last; p.hit = null; p.armed = true; }"
+_REASSERTED = (
+    "() => Number(document.querySelector('[data-testid=held-keys]').dataset.reasserted || '0')"
+)
+
+
+def _pct(xs: list[float], q: float) -> float | None:
+    return float(np.percentile(np.asarray(xs), q)) if xs else None
+
+
+def _max_in_window(times_ms: list[float], window_ms: float) -> int:
+    """Most messages that arrived within any ``window_ms`` span."""
+    t = np.sort(np.asarray(times_ms))
+    if t.size == 0:
+        return 0
+    ends = np.searchsorted(t, t + window_ms, side="left")
+    return int((ends - np.arange(t.size)).max())
 
 
 def run_keys_bench(
@@ -40,6 +109,10 @@ def run_keys_bench(
     model: ModelName = "bmlp",
     chromium: Path = CHROMIUM,
     in_process: bool = False,
+    view3d: bool = False,
+    hogs: int = 0,
+    holds: int = 0,
+    hold_s: float = 2.0,
 ) -> dict[str, Any]:
     from server.app import ServerThread, create_app
     from server.auth.deps import COOKIE
@@ -48,6 +121,12 @@ def run_keys_bench(
     from server.db.engine import sqlite_url
     from server.settings import DEFAULT_WEB_DIST
 
+    if trials < 1:
+        raise UserError(f"trials must be at least 1, got {trials}")
+    if hogs < 0 or holds < 0:
+        raise UserError(f"hogs and holds must be 0 or more, got {hogs} and {holds}")
+    if not hold_s > 0:
+        raise UserError(f"hold_s must be positive, got {hold_s}")
     if not (DEFAULT_WEB_DIST / "index.html").is_file():
         raise UserError(f"no built web client in {DEFAULT_WEB_DIST}: run `make web` first")
     if not chromium.is_file():
@@ -56,11 +135,18 @@ def run_keys_bench(
         from playwright.sync_api import sync_playwright
     except ImportError:
         raise UserError("grasp bench keys needs playwright (pip install the dev extras)") from None
+    extra: dict[str, Any] = {"viser": True, "viser_port": 0} if view3d else {}
     console = bench_backend(
-        rate_hz=rate_hz, model=model, checkpoints=checkpoints, in_process=in_process, mode="manual"
+        rate_hz=rate_hz,
+        model=model,
+        checkpoints=checkpoints,
+        in_process=in_process,
+        mode="manual",
+        **extra,
     )
+    speed = float(console.config.manual_rate_deg_s)
     moved = threading.Event()
-    state: dict[str, Any] = {"last": None, "armed": False, "at": 0.0, "t0": 0.0}
+    state: dict[str, Any] = {"last": None, "armed": False, "at": 0.0, "t0": 0.0, "deg": None}
 
     def on_tick(snap: Any) -> None:
         tick = snap.tick
@@ -72,6 +158,7 @@ def run_keys_bench(
             state["at"] = tick.t + ms / 1e3
             moved.set()
         state["last"] = deg
+        state["deg"] = float(deg)
 
     console.tick_listeners.append(on_tick)
     tmp = tempfile.TemporaryDirectory(prefix="grasp-bench-")
@@ -82,57 +169,164 @@ def run_keys_bench(
     server = ServerThread(
         create_app(console, auth=auth, web_dist=DEFAULT_WEB_DIST), host="127.0.0.1", port=0
     )
-    lat: list[float] = []
+    servo: list[float] = []
+    page_ms: list[float] = []
+    first: dict[str, float] = {}
+    hold_rows: list[dict[str, float]] = []
+    view_visible: bool | None = None
+    rates: dict[str, int] = {}
+    load0 = os.getloadavg()[0]
+    wall0 = time.monotonic()
+
+    def press(page: Any, key: str, i: int) -> tuple[float, float]:
+        """Key down; (ms to the servo command, ms to the page's telemetry)."""
+        page.evaluate(_ARM)
+        moved.clear()
+        t0 = time.monotonic()
+        w0 = time.time()
+        state["t0"] = t0
+        state["armed"] = True
+        page.keyboard.down(key)
+        if not moved.wait(5.0):
+            raise RuntimeError(f"press {i}: no servo command within 5 s of {key}")
+        page.wait_for_function("() => window.__keysProbe.hit !== null", timeout=5000)
+        hit = float(page.evaluate("() => window.__keysProbe.hit"))
+        return (state["at"] - t0) * 1e3, hit - w0 * 1e3
+
+    def settle(page: Any, ms: float) -> None:
+        page.wait_for_timeout(ms)
+
     try:
-        console.start()
-        server.start()
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(
-                executable_path=str(chromium),
-                headless=True,
-                args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-            )
-            page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            page.context.add_cookies([{"name": COOKIE, "value": token, "url": server.url}])
-            page.goto(server.url + "/")
-            page.wait_for_selector("[data-testid=conn-control][data-state=open]", timeout=30000)
-            page.wait_for_selector("[data-testid=conn-telemetry][data-state=open]", timeout=30000)
-            for i in range(trials):
-                key = "ArrowRight" if i % 2 == 0 else "ArrowLeft"
-                moved.clear()
-                t0 = time.monotonic()
-                state["t0"] = t0
-                state["armed"] = True
-                page.keyboard.down(key)
-                if not moved.wait(5.0):
-                    raise RuntimeError(f"trial {i}: no servo command within 5 s of {key}")
-                lat.append(state["at"] - t0)
-                page.wait_for_timeout(300)  # hold briefly, like an operator
-                page.keyboard.up(key)
-                page.wait_for_timeout(400)
-            browser.close()
+        with cpu_hogs(hogs):
+            console.start()
+            server.start()
+            with sync_playwright() as pw:
+                browser = pw.chromium.launch(
+                    executable_path=str(chromium), headless=True, args=CHROMIUM_ARGS
+                )
+                page = browser.new_page(viewport={"width": 1280, "height": 720})
+                page.add_init_script(PAGE_PROBE)
+                page.context.add_cookies([{"name": COOKIE, "value": token, "url": server.url}])
+                page.goto(server.url + "/")
+                page.wait_for_selector("[data-testid=conn-control][data-state=open]", timeout=30000)
+                page.wait_for_selector(
+                    "[data-testid=conn-telemetry][data-state=open]", timeout=30000
+                )
+                page.wait_for_function("() => window.__keysProbe.last !== null", timeout=30000)
+                # The first press, as soon as the page is ready (the 3-D view still loading).
+                s, p = press(page, "ArrowRight", 0)
+                first = {"servo_ms": s, "page_ms": p}
+                settle(page, 300)
+                page.keyboard.up("ArrowRight")
+                if view3d:
+                    frame = page.frame_locator("[data-testid=viser-frame]")
+                    frame.locator("canvas").first.wait_for(state="visible", timeout=60000)
+                    settle(page, 2000)  # the scene arrives over viser's socket
+                    box = page.locator("[data-testid=viser-frame]").bounding_box()
+                    view_visible = (
+                        box is not None
+                        and box["width"] > 0
+                        and box["y"] >= 0
+                        and box["y"] + box["height"] <= 720
+                    )
+                settle(page, 400)
+                t_start = time.time() * 1e3
+                for i in range(trials):
+                    key = "ArrowRight" if i % 2 == 0 else "ArrowLeft"
+                    s, p = press(page, key, i + 1)
+                    servo.append(s)
+                    page_ms.append(p)
+                    settle(page, 300)  # hold briefly, like an operator
+                    page.keyboard.up(key)
+                    settle(page, 400)
+                for h in range(holds):
+                    # From one end of the range: hold ← long enough to reach it.
+                    page.keyboard.down("ArrowLeft")
+                    settle(page, 1000 * 180.0 / speed + 500)
+                    page.keyboard.up("ArrowLeft")
+                    settle(page, 500)
+                    before = state["deg"]
+                    again0 = int(page.evaluate(_REASSERTED))
+                    page.keyboard.down("ArrowRight")
+                    time.sleep(hold_s)
+                    page.keyboard.up("ArrowRight")
+                    settle(page, 500)
+                    hold_rows.append(
+                        {
+                            "moved_deg": abs(float(state["deg"]) - float(before)),
+                            "expected_deg": min(speed * hold_s, 180.0),
+                            "early_releases": int(page.evaluate(_REASSERTED)) - again0,
+                        }
+                    )
+                    log.info("hold %d: %s", h, hold_rows[-1])
+                times = [
+                    float(x)
+                    for x in page.evaluate("() => window.__keysProbe.times")
+                    if float(x) >= t_start
+                ]
+                rates = {
+                    "max_per_1s": _max_in_window(times, 1000.0),
+                    "max_per_100ms": _max_in_window(times, 100.0),
+                }
+                browser.close()
     finally:
         server.stop()
         console.stop()
         auth.close()
         tmp.cleanup()
-    ms = np.asarray(lat) * 1e3
+    wall = time.monotonic() - wall0
     return {
         "trials": trials,
         "target_rate_hz": rate_hz,
         "recognizer": console.health().model,
         "loop": "thread of the web process" if in_process else "own process",
-        "latency_ms": [float(x) for x in ms],
-        "p50_ms": float(np.percentile(ms, 50)),
-        "p95_ms": float(np.percentile(ms, 95)),
-        "max_ms": float(ms.max()),
+        "view3d": view3d,
+        "view3d_on_screen": view_visible,
+        "hogs": hogs,
+        "cpus": os.cpu_count(),
+        "load_avg_1m": [load0, os.getloadavg()[0]],
+        "wall_s": wall,
+        "latency_ms": servo,
+        "p50_ms": _pct(servo, 50),
+        "p95_ms": _pct(servo, 95),
+        "max_ms": max(servo),
+        "page_latency_ms": page_ms,
+        "page_p50_ms": _pct(page_ms, 50),
+        "page_p95_ms": _pct(page_ms, 95),
+        "page_max_ms": max(page_ms),
+        "first_servo_ms": first.get("servo_ms"),
+        "first_page_ms": first.get("page_ms"),
+        "telemetry_in_page": rates,
+        "manual_rate_deg_s": speed,
+        "holds": hold_rows,
+        "early_releases": sum(int(r["early_releases"]) for r in hold_rows),
     }
 
 
 def format_report(r: dict[str, Any]) -> str:
     rec = r["recognizer"] or "none (loop without inference)"
-    return (
-        f"keydown → servo command: {r['trials']} key presses in headless Chromium, loop "
-        f"({r['loop']}) {r['target_rate_hz']:g} Hz, recognizer {rec}\n"
-        f"p50 {r['p50_ms']:.1f} ms, p95 {r['p95_ms']:.1f} ms, max {r['max_ms']:.1f} ms"
+    view = "3-D view on" if r["view3d"] else "no 3-D view"
+    if r["view3d"] and r["view3d_on_screen"] is False:
+        view += " (NOT on screen)"
+    lines = [
+        f"keydown → servo command and → page telemetry: {r['trials']} key presses in headless "
+        f"Chromium (software GL), {view}, {r['hogs']} CPU hogs, loop ({r['loop']}) "
+        f"{r['target_rate_hz']:g} Hz, recognizer {rec}",
+        f"servo: p50 {r['p50_ms']:.1f} ms, p95 {r['p95_ms']:.1f} ms, max {r['max_ms']:.1f} ms",
+        f"page:  p50 {r['page_p50_ms']:.1f} ms, p95 {r['page_p95_ms']:.1f} ms, "
+        f"max {r['page_max_ms']:.1f} ms",
+        f"first press after load: servo {r['first_servo_ms']:.1f} ms, "
+        f"page {r['first_page_ms']:.1f} ms",
+        f"telemetry in the page: at most {r['telemetry_in_page'].get('max_per_1s', 0)} "
+        f"messages in 1 s, {r['telemetry_in_page'].get('max_per_100ms', 0)} in 100 ms",
+    ]
+    for i, h in enumerate(r["holds"]):
+        lines.append(
+            f"hold {i + 1}: moved {h['moved_deg']:.0f}° of {h['expected_deg']:.0f}°, "
+            f"{h['early_releases']} early releases"
+        )
+    lines.append(
+        f"CPU: {r['cpus']} cores, 1-min load average {r['load_avg_1m'][0]:.1f} at the start, "
+        f"{r['load_avg_1m'][1]:.1f} at the end ({r['wall_s']:.0f} s)"
     )
+    return "\n".join(lines)

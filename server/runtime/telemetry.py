@@ -11,6 +11,13 @@ ticks go by; when it returns it skips straight to the newest message ("keep newe
 flush"). A slow client therefore never slows the loop or any other client, and the
 number of messages it skipped is counted.
 
+The server's send returning does not mean the client has *handled* a message: a browser
+whose main thread is busy (rendering, a long task) keeps receiving into an unbounded
+queue of its own, and catches up on seconds of stale state when it is free. A client
+that asks for flow control (:class:`Credit`, ``/ws/telemetry?window=N``) is sent at most
+N messages it has not answered with a credit; while it has none, its sender waits, and
+when credit comes back it sends the newest state, never the ones in between.
+
 Telemetry JSON is encoded once per published tick no matter how many clients there
 are. Camera frames are JPEG-encoded at most once per frame and at most ``camera_hz``
 times a second, shared by every camera client.
@@ -65,13 +72,52 @@ class ClientStats:
     last_seq: int = 0
 
 
-class _Client:
-    __slots__ = ("event", "stats", "told_down")
+class Credit:
+    """Flow control of one client: at most ``window`` messages sent and not yet handled.
 
-    def __init__(self, name: str) -> None:
+    The sender :meth:`take` s one per message; the client's credit messages :meth:`grant`
+    them back (never above ``window``). Event-loop side only."""
+
+    __slots__ = ("_ready", "available", "closed", "window")
+
+    def __init__(self, window: int) -> None:
+        if window < 1:
+            raise ValueError(f"the flow-control window must be at least 1, got {window}")
+        self.window = int(window)
+        self.available = self.window
+        self.closed = False
+        self._ready = asyncio.Event()
+        self._ready.set()
+
+    def grant(self, n: int = 1) -> None:
+        if n < 1:
+            raise ValueError(f"a credit grants at least 1 message, got {n}")
+        self.available = min(self.window, self.available + int(n))
+        self._ready.set()
+
+    def take(self) -> None:
+        self.available -= 1
+        if self.available <= 0:
+            self._ready.clear()
+
+    def close(self) -> None:
+        """Wake a sender waiting for credit (the stream is ending)."""
+        self.closed = True
+        self._ready.set()
+
+    async def ready(self) -> None:
+        """Return once a message may be sent (or :meth:`close` was called)."""
+        await self._ready.wait()
+
+
+class _Client:
+    __slots__ = ("credit", "event", "stats", "told_down")
+
+    def __init__(self, name: str, credit: Credit | None = None) -> None:
         self.event = asyncio.Event()
         self.stats = ClientStats(name)
         self.told_down: str | None = None  # the outage this client was told of
+        self.credit = credit
 
 
 class TelemetryHub(Generic[T]):
@@ -187,6 +233,8 @@ class TelemetryHub(Generic[T]):
             self._loop = None
         for c in (*self._clients, *self._camera_clients):
             c.event.set()
+            if c.credit is not None:
+                c.credit.close()
 
     def _wake(self) -> None:
         with self._lock:
@@ -220,10 +268,12 @@ class TelemetryHub(Generic[T]):
         return len(self._camera_clients)
 
     @contextlib.asynccontextmanager
-    async def _registered(self, pool: set[_Client], name: str) -> AsyncIterator[_Client]:
+    async def _registered(
+        self, pool: set[_Client], name: str, credit: Credit | None = None
+    ) -> AsyncIterator[_Client]:
         if self._loop is None:
             self.attach()
-        client = _Client(name)
+        client = _Client(name, credit)
         client.event.set()  # send the current state straight away
         pool.add(client)
         try:
@@ -237,13 +287,17 @@ class TelemetryHub(Generic[T]):
         *,
         name: str = "client",
         stats_out: list[ClientStats] | None = None,
+        credit: Credit | None = None,
     ) -> None:
-        """Send the newest telemetry to one client until ``send`` raises or cancelled."""
-        async with self._registered(self._clients, name) as client:
+        """Send the newest telemetry to one client until ``send`` raises or cancelled.
+        With ``credit``, a message is sent only while the client has credit left."""
+        async with self._registered(self._clients, name, credit) as client:
             if stats_out is not None:
                 stats_out.append(client.stats)
             st = client.stats
             while True:
+                if credit is not None:
+                    await credit.ready()  # the client has handled enough: newest next
                 await client.event.wait()
                 client.event.clear()
                 if self._loop is None:
@@ -261,6 +315,8 @@ class TelemetryHub(Generic[T]):
                 if st.last_seq:
                     st.skipped += max(0, seq - st.last_seq - 1)
                 st.last_seq = seq
+                if credit is not None:
+                    credit.take()
                 await send(text)
                 st.sent += 1
 

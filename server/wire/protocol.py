@@ -8,7 +8,10 @@ client's TypeScript types (``web/src/generated/protocol.ts``) from these models 
 Directions:
 
 * server → client, ``/ws/telemetry`` (JSON text): one :class:`HelloMessage` on connect,
-  then :class:`TelemetryMessage` at the control-loop rate (coalesced per client).
+  then :class:`TelemetryMessage` at the control-loop rate (coalesced per client). A
+  client that opens it with ``?window=N`` gets flow control: at most N telemetry messages
+  it has not yet answered with a :class:`TelemetryCredit` (client → server), each the
+  newest when sent, so a busy client never has a backlog of stale state queued.
 * client → server, ``/ws/control`` (JSON text): :data:`ControlMessage` (a union
   discriminated by ``type``); the server answers each with a :class:`ControlAck`.
 * ``/ws/camera``: binary messages, each one JPEG image (no JSON).
@@ -36,6 +39,9 @@ from server.wire.vocabulary import (
     ModelName,
 )
 
+#: Bumped when a change breaks a client or server of the previous version (a field removed
+#: or renamed, a meaning changed); additions a peer may ignore (an optional field, a
+#: message a client opts into) keep it.
 PROTOCOL_VERSION = 1
 
 
@@ -193,6 +199,27 @@ class HelloMessage(_Wire):
         description="set when the console plays back a recording (grasp replay --serve): "
         "what is played, e.g. 'session-3.mcap at 2×'; null for a live run",
     )
+    telemetry_window: int | None = Field(
+        default=None,
+        description="flow control in force on this socket: at most this many telemetry "
+        "messages not yet answered by a credit message (the ?window=N the client opened it "
+        "with); null: every tick is pushed (coalesced only when the socket is slow)",
+    )
+
+
+#: Query parameter of ``/ws/telemetry`` that turns on flow control, and its largest value.
+TELEMETRY_WINDOW_PARAM = "window"
+MAX_TELEMETRY_WINDOW = 8
+
+
+class TelemetryCredit(_Input):
+    """Client → server on ``/ws/telemetry`` opened with ``?window=N``: the client has
+    handled ``n`` telemetry messages and can take as many more. The server never has more
+    than N telemetry messages unanswered; while it has, it sends nothing and, when credit
+    comes back, sends the newest tick (``seq`` jumps over the ones skipped)."""
+
+    type: Literal["credit"]
+    n: int = Field(default=1, ge=1, le=MAX_TELEMETRY_WINDOW)
 
 
 # --------------------------------------------------------------------------- control
@@ -379,6 +406,7 @@ WIRE_MODELS: tuple[type[BaseModel], ...] = (
     SettingsUpdate,
     ViewPreset,
     HelloMessage,
+    TelemetryCredit,
     KeyDown,
     KeyUp,
     Heartbeat,

@@ -25,10 +25,12 @@ import {
   scriptedRun,
   selectTarget,
   stopRun,
+  TELEMETRY_PATH,
+  telemetryCredit,
   telemetryView,
 } from "./wire";
 import type { HelloMessage, TargetInfo, TelemetryView } from "./wire";
-import type { ControlReply, Me, ViewPreset } from "./generated/protocol";
+import type { ControlReply, Me, TelemetryMessage, ViewPreset } from "./generated/protocol";
 import { ReconnectingSocket } from "./ws";
 import type { ConnState } from "./ws";
 import { canControl, getMe, renderNav } from "./common/auth";
@@ -386,7 +388,9 @@ function main(me: Me | null): void {
   };
   window.setInterval(checkStale, 250);
   const telemetry = new ReconnectingSocket({
-    path: "/ws/telemetry",
+    // Flow control (wire.ts): each telemetry message handled is answered with a credit,
+    // so the server never queues stale ticks here while this thread is busy.
+    path: TELEMETRY_PATH,
     onState: (s) => {
       telemetryConn(s);
       checkStale();
@@ -403,21 +407,28 @@ function main(me: Me | null): void {
         status.show(`telemetry: ${msg.error}`, { error: true });
         return;
       }
-      const m = telemetryView(msg);
-      latest = m;
-      latestAt = performance.now();
-      rate.tick(latestAt);
-      traces.push({ ...m, theta: effectiveTheta(m.theta, m.mode) });
-      actionLog.observe(m);
-      releases.observe(m, manual.heldKeys.some((k) => k !== "space"));
-      picker.reaching(msg.reach.active ? msg.reach.target : null);
-      if (document.body.classList.contains("stale")) checkStale();
-      if (!scheduled) {
-        scheduled = true;
-        requestAnimationFrame(paint);
+      try {
+        onTelemetry(msg);
+      } finally {
+        telemetry.send(telemetryCredit()); // handled (or failed): the next may come
       }
     },
   });
+  function onTelemetry(msg: TelemetryMessage): void {
+    const m = telemetryView(msg);
+    latest = m;
+    latestAt = performance.now();
+    rate.tick(latestAt);
+    traces.push({ ...m, theta: effectiveTheta(m.theta, m.mode) });
+    actionLog.observe(m);
+    releases.observe(m, manual.heldKeys.some((k) => k !== "space"));
+    picker.reaching(msg.reach.active ? msg.reach.target : null);
+    if (document.body.classList.contains("stale")) checkStale();
+    if (!scheduled) {
+      scheduled = true;
+      requestAnimationFrame(paint);
+    }
+  }
   telemetry.start();
   if (mayControl) control.start();
   else readOnly();

@@ -13,6 +13,7 @@ import type {
   Settings,
   SettingsUpdate,
   TargetInfo,
+  TelemetryCredit,
   TelemetryMessage,
 } from "./generated/protocol";
 import { LIMITS, MODEL_NAMES, PROTOCOL_VERSION } from "./generated/protocol";
@@ -112,6 +113,13 @@ export function parseServerMessage(text: string): ServerMessage | null {
   const type = (raw as { type?: unknown }).type;
   return typeof type === "string" && SERVER_TYPES.has(type) ? (raw as ServerMessage) : null;
 }
+
+// /ws/telemetry with flow control: the server sends at most TELEMETRY_WINDOW telemetry
+// messages the page has not answered with a credit, each the newest tick when sent, so a
+// busy page (a long task, the 3-D view drawing) never catches up on a backlog of stale state.
+export const TELEMETRY_WINDOW = 2;
+export const TELEMETRY_PATH = `/ws/telemetry?window=${TELEMETRY_WINDOW}`;
+export const telemetryCredit = (): TelemetryCredit => ({ type: "credit", n: 1 });
 
 // Messages sent on /ws/control.
 export const keyDown = (key: Key): ControlMessage => ({ type: "keydown", key });

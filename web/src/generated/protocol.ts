@@ -173,6 +173,20 @@ export interface HelloMessage {
   view_presets?: ViewPreset[];
   /** set when the console plays back a recording (grasp replay --serve): what is played, e.g. 'session-3.mcap at 2×'; null for a live run; default null */
   replay?: string | null;
+  /** flow control in force on this socket: at most this many telemetry messages not yet answered by a credit message (the ?window=N the client opened it with); null: every tick is pushed (coalesced only when the socket is slow); default null */
+  telemetry_window?: number | null;
+}
+
+/**
+ * Client → server on ``/ws/telemetry`` opened with ``?window=N``: the client has
+ * handled ``n`` telemetry messages and can take as many more. The server never has more
+ * than N telemetry messages unanswered; while it has, it sends nothing and, when credit
+ * comes back, sends the newest tick (``seq`` jumps over the ones skipped).
+ */
+export interface TelemetryCredit {
+  type: "credit";
+  /** ≥ 1, ≤ 8; default 1 */
+  n?: number;
 }
 
 /** A key went down. Clients must not send auto-repeats (the server ignores them). */
