@@ -38,7 +38,9 @@ def _command(args: argparse.Namespace) -> str:
     parts += ["--out", str(args.out)]
     for name in args.eval or ():
         parts += ["--eval", name]
-    defaults = {"eval_fraction": 0.5, "heldout": 0.3, "epochs": 30, "patience": 5, "lr": 1e-4}
+    for name in args.fit or ():
+        parts += ["--fit", name]
+    defaults = {"eval_fraction": 0.5, "heldout": 0.3, "epochs": 30, "patience": 5, "lr": 1e-3}
     for key, default in defaults.items():
         if getattr(args, key) != default and not (key == "eval_fraction" and args.eval):
             parts += [f"--{key.replace('_', '-')}", f"{getattr(args, key):g}"]
@@ -68,6 +70,7 @@ def _adapt(args: argparse.Namespace) -> int:
         heldout_fraction=args.heldout,
         eval_fraction=args.eval_fraction,
         eval_recordings=tuple(args.eval or ()),
+        fit_recordings=tuple(args.fit or ()),
         T=args.T,
         seed=args.seed,
     )
@@ -158,6 +161,12 @@ def register(sub: Commands) -> None:
         help="a recording (split name) to evaluate on, never trained on (repeatable)",
     )
     p.add_argument(
+        "--fit",
+        action="append",
+        metavar="RECORDING",
+        help="fit only on this recording (repeatable; default: every one not evaluated on)",
+    )
+    p.add_argument(
         "--eval-fraction",
         type=float,
         default=0.5,
@@ -172,7 +181,7 @@ def register(sub: Commands) -> None:
     )
     p.add_argument("--epochs", type=positive_int, default=30, help="most fine-tuning epochs")
     p.add_argument("--patience", type=positive_int, default=5, help="early-stopping patience")
-    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate")
+    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
     p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
     add_seed(p, help="splits, fine-tuning and MC-mask seed")
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")

@@ -55,14 +55,18 @@ THETAS: tuple[float, ...] = (0.5, 0.8)
 class AdaptConfig:
     epochs: int = 30
     patience: int = 5
-    lr: float = 1e-4
+    lr: float = 1e-3
     batch_size: int = 64
     l2: float = 1e-5
     n_draws: int = 10
     heldout_fraction: float = 0.3  # reaches of the fitting recordings kept out of training
     eval_fraction: float = 0.5  # recordings kept for evaluation when none are named
     eval_recordings: tuple[str, ...] = ()
+    fit_recordings: tuple[str, ...] = ()  # only these recordings are fitted on (default: the rest)
     calibrator_epochs: int = 200
+    #: standardise the head's inputs with the new frames' mean and std (the camera's
+    #: features sit elsewhere) before fine-tuning, instead of the original training set's
+    restandardize: bool = False
     T: int | None = None  # MC samples (default: the run's)
     seed: int = 0
     threads: int | None = 1
@@ -78,6 +82,7 @@ class AdaptConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["eval_recordings"] = list(self.eval_recordings)
+        d["fit_recordings"] = list(self.fit_recordings)
         return d
 
 
@@ -103,7 +108,8 @@ class AdaptResult:
 
 def split_recordings(names: Sequence[str], cfg: AdaptConfig) -> tuple[list[str], list[str]]:
     """(fitting, evaluation) recordings: the named ones for evaluation, or a seeded
-    ``eval_fraction`` of them (at least one on each side)."""
+    ``eval_fraction`` of them (at least one on each side); the others are fitted on (only
+    those in ``fit_recordings`` when it names some)."""
     names = list(names)
     if len(names) < 2:
         raise UserError(
@@ -124,6 +130,17 @@ def split_recordings(names: Sequence[str], cfg: AdaptConfig) -> tuple[list[str],
         picked = set(rng.choice(len(names), size=k, replace=False).tolist())
         ev = [n for i, n in enumerate(names) if i in picked]
     fit = [n for n in names if n not in ev]
+    if cfg.fit_recordings:
+        unknown = [n for n in cfg.fit_recordings if n not in names]
+        if unknown:
+            raise UserError(
+                f"--fit names {', '.join(unknown)}, not a recording of the dataset "
+                f"({', '.join(names)})"
+            )
+        both = [n for n in cfg.fit_recordings if n in ev]
+        if both:
+            raise UserError(f"{', '.join(both)} cannot be fitted on and evaluated on at once")
+        fit = [n for n in fit if n in cfg.fit_recordings]
     if not fit:
         raise UserError("every recording is kept for evaluation; leave one to fit on")
     return fit, ev
@@ -220,11 +237,18 @@ def _padded(fs: FeatureSet, ids: Sequence[int]) -> tuple[torch.Tensor, torch.Ten
 def fine_tune(
     head: Head, train: FeatureSet, held: FeatureSet, cfg: AdaptConfig, *, progress: bool = True
 ) -> tuple[Head, int, list[dict[str, float]]]:
-    """A copy of ``head`` fine-tuned on ``train`` (its input standardisation kept), with
-    early stopping on the held-out cross-entropy; epoch 0 (the run as it was) counts, so
-    the result is never worse on the held-out reaches than where it started."""
+    """A copy of ``head`` fine-tuned on ``train`` (inputs standardised with ``train``'s
+    statistics when ``cfg.restandardize``), with early stopping on the held-out
+    cross-entropy; epoch 0 (before any step) counts, so the result is never worse on the
+    held-out reaches than where the fine-tuning started."""
     with torch_threads(cfg.threads):
         head = copy.deepcopy(head)
+        if cfg.restandardize:
+            x = np.asarray(train.feats, dtype=np.float32)
+            head.set_input_stats(
+                torch.from_numpy(np.ascontiguousarray(x.mean(axis=0))),
+                torch.from_numpy(np.ascontiguousarray(x.std(axis=0, ddof=1))),
+            )
         torch.manual_seed(cfg.seed)
         rng = np.random.default_rng(cfg.seed)
         opt = torch.optim.Adam(head.parameters(), lr=cfg.lr)

@@ -52,6 +52,10 @@ def test_recordings_are_kept_apart() -> None:
         split_recordings(["a"], AdaptConfig())
     with pytest.raises(UserError, match="not a recording"):
         split_recordings(names, AdaptConfig(eval_recordings=("z",)))
+    fit, ev = split_recordings(names, AdaptConfig(eval_recordings=("b",), fit_recordings=("d",)))
+    assert (fit, ev) == (["d"], ["b"])
+    with pytest.raises(UserError, match="at once"):
+        split_recordings(names, AdaptConfig(eval_recordings=("b",), fit_recordings=("b",)))
     with pytest.raises(UserError, match="leave one to fit"):
         split_recordings(["a", "b"], AdaptConfig(eval_recordings=("a", "b")))
 
