@@ -17,11 +17,12 @@ export PYOPENGL_PLATFORM ?= egl
 DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 chromium fonts-dejavu-core \
   postgresql
 
-.PHONY: demo test setup system-deps venv web lint typecheck pytest checkpoints clean help
+.PHONY: demo test test-long setup system-deps venv web lint typecheck pytest checkpoints clean help
 
 help:
 	@echo "make demo    run the console on the simulated arm with the shipped models"
 	@echo "make test    lint, type-check and run the tests (sets everything up first)"
+	@echo "make test-long  the same plus the experiment-scale tests (marked long)"
 
 setup: system-deps venv web
 
@@ -68,6 +69,12 @@ pytest: setup
 	$(BIN)/pytest -n $(PYTEST_JOBS) --dist loadfile
 
 test: setup lint typecheck pytest
+
+# The fuller tier: everything `make test` runs plus the tests marked `long` (experiment-scale
+# runs, such as the quick preset end to end); `make test` checks the same behaviour at a
+# smaller size.
+test-long: setup lint typecheck
+	$(BIN)/pytest -n $(PYTEST_JOBS) --dist loadfile -m 'long or not long'
 
 demo: setup
 	$(BIN)/grasp demo

@@ -8,5 +8,26 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 def pytest_collection_modifyitems(config, items):  # type: ignore[no-untyped-def]
     """Tests marked ``slow`` first (stable otherwise). Under ``pytest -n auto --dist
     loadfile`` the workers take files in this order, so the few minute-long files start at
-    once instead of leaving one worker running them alone at the end."""
-    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
+    once instead of leaving one worker running them alone at the end.
+
+    The shared tiny experiment (tests/models/experiment/conftest.py) is built by the first
+    test that asks for it while the others wait: the first file that uses it goes first,
+    then the slow files that do not (the other worker's work meanwhile), then the other
+    slow files that use it."""
+
+    def uses(item):  # type: ignore[no-untyped-def]
+        return "tiny_experiment" in getattr(item, "fixturenames", ())
+
+    slow_files = {i.path for i in items if i.get_closest_marker("slow") is not None}
+    user_files = {i.path for i in items if uses(i)}
+    builder = next((i.path for i in items if uses(i)), None)
+
+    def rank(item):  # type: ignore[no-untyped-def]
+        # Whole files move together: a worker runs a file's tests in one go.
+        if item.path == builder:
+            return 0
+        if item.path in slow_files:
+            return 2 if item.path in user_files else 1
+        return 3
+
+    items.sort(key=rank)

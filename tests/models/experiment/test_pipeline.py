@@ -14,6 +14,8 @@ from models.experiment.evaluation import (
 )
 from models.experiment.report import check_claims, write_report
 
+from .conftest import TINY_ARGV, TinyExperiment
+
 ORIENT = [0.0, 90.0, 45.0, -45.0]
 
 
@@ -188,24 +190,15 @@ def test_figures_and_report(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_tiny_preset_end_to_end_and_resume(tmp_path: Path) -> None:
+def test_tiny_preset_end_to_end_and_resume(tmp_path: Path, tiny_experiment: TinyExperiment) -> None:
     import json
+    import shutil
 
     from grasp.cli import main
 
-    out = tmp_path / "exp"
-    argv = [
-        "experiment",
-        "--preset",
-        "tiny",
-        "--out",
-        str(out),
-        "--backbone",
-        "random",
-        "--no-progress",
-    ]
-    assert main(argv) == 0
-    doc = json.loads((out / "metrics.json").read_text())
+    # The run itself is the shared tiny experiment (conftest.py): ``grasp experiment
+    # --preset tiny --backbone random``; the resume runs the same command on a copy.
+    doc = tiny_experiment.metrics
     assert doc["schema_version"] == 1 and doc["run"]["preset"] == "tiny"
     assert set(doc["accuracy"]) == {"Clean", "Noisy", "UfBg", "GrTj", "InSf"}
     assert set(doc["calibration"]["Clean"]) == {"BMLP", "BGRU", "MLP", "GRU"}
@@ -225,12 +218,14 @@ def test_tiny_preset_end_to_end_and_resume(tmp_path: Path) -> None:
     assert len(doc["claims"]) == 4
     assert any("random weights" in n for n in doc["notes"])
     for name in doc["figures"].values():
-        assert (out / name).stat().st_size > 1000
-    assert "data:image/png;base64," in (out / "report.html").read_text()
+        assert (tiny_experiment.out / name).stat().st_size > 1000
+    assert "data:image/png;base64," in (tiny_experiment.out / "report.html").read_text()
     # Resume: nothing is retrained, the numbers are the same.
+    out = tmp_path / "exp"
+    shutil.copytree(tiny_experiment.out, out, ignore=shutil.ignore_patterns("*.lock"))
     head = out / "runs" / "sytj" / "BGRU" / "head.pt"
     stamp = head.stat().st_mtime_ns
-    assert main(argv) == 0
+    assert main([*TINY_ARGV, "--out", str(out)]) == 0
     assert head.stat().st_mtime_ns == stamp
     again = json.loads((out / "metrics.json").read_text())
     assert again["accuracy"] == doc["accuracy"]
@@ -297,27 +292,26 @@ def test_tables_come_out_in_canonical_order() -> None:
 
 
 @pytest.mark.slow
-def test_seeds_merge_and_the_same_seed_gives_the_same_metrics(tmp_path: Path) -> None:
-    """``--seeds`` writes one run per seed and a mean ± sd summary; a separate run with
-    the same seed on the same dataset reproduces that seed's metrics exactly."""
+def test_seeds_merge_and_the_same_seed_gives_the_same_metrics(
+    tmp_path: Path, tiny_experiment: TinyExperiment
+) -> None:
+    """``--seeds`` writes one run per seed and a mean ± sd summary; its seed-0 run on the
+    same dataset reproduces the separate seed-0 run (the shared tiny experiment) exactly."""
     import json
 
     from grasp.cli import main
 
-    common = ["experiment", "--preset", "tiny", "--backbone", "random", "--no-progress"]
     multi = tmp_path / "multi"
-    assert main([*common, "--out", str(multi), "--seeds", "0,1"]) == 0
+    argv = [*TINY_ARGV, "--out", str(multi), "--seeds", "0,1"]
+    assert main([*argv, "--dataset", str(tiny_experiment.dataset)]) == 0
     summary = json.loads((multi / "metrics.json").read_text())
     assert summary["kind"] == "seed-summary" and summary["seeds"] == [0, 1]
     assert set(summary["mean"]["accuracy"]) == {"Clean", "Noisy", "UfBg", "GrTj", "InSf"}
     assert {c["seeds"] for c in summary["claims"]} == {2}
     html = (multi / "report.html").read_text()
     assert html.index("Table I") < html.index("findings") < html.index("Run settings")
-    one = tmp_path / "one"
-    argv = [*common, "--out", str(one), "--seed", "0", "--dataset", str(multi / "dataset")]
-    assert main(argv) == 0
     a = json.loads((multi / "seed-0" / "metrics.json").read_text())
-    b = json.loads((one / "metrics.json").read_text())
+    b = json.loads(json.dumps(tiny_experiment.metrics))  # a copy: popped below
     # The documented property (docs/evaluation.md, Reproducibility): on one machine the
     # same command gives the same frames, features and numbers, stage by stage.
     from models.experiment.reproducibility import compare_runs

@@ -25,8 +25,9 @@ from models.experiment.pipeline import (  # noqa: E402
     EXPERIMENT_PRESETS,
     finish_experiment,
     plan_experiment,
-    run_experiment,
 )
+
+from .conftest import TinyExperiment  # noqa: E402
 
 pytestmark = pytest.mark.slow
 TINY = EXPERIMENT_PRESETS["tiny"]
@@ -53,11 +54,10 @@ def ray_instance() -> Iterator[None]:
 
 
 @pytest.fixture(scope="module")
-def local_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    """The tiny preset (random backbone, seed 0) run in this process: the reference."""
-    out = tmp_path_factory.mktemp("local") / "exp"
-    run_experiment(TINY, out, seed=0, backbone="random", progress=False)
-    return out, _numbers(out / "metrics.json")
+def local_run(tiny_experiment: TinyExperiment) -> tuple[Path, dict[str, Any]]:
+    """The tiny preset (random backbone, seed 0) run without Ray: the reference (the
+    shared tiny experiment of conftest.py)."""
+    return tiny_experiment.out, _numbers(tiny_experiment.out / "metrics.json")
 
 
 def _numbers(path: Path) -> dict[str, Any]:
