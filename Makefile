@@ -39,12 +39,15 @@ system-deps:
 	  DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
 	fi
 
+# --no-compile: Python compiles a module's bytecode the first time it is imported; compiling
+# every file of torch and ray up front was half of the install's time (92 s → 50 s).
 venv: $(VENV)/.stamp
 
 $(VENV)/.stamp: pyproject.toml requirements.lock
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found" >&2; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --disable-pip-version-check -c requirements.lock -e '.[dev,cluster]'
+	$(BIN)/pip install -q --disable-pip-version-check --no-compile -c requirements.lock \
+	  -e '.[dev,cluster]'
 	touch $@
 
 web: $(VENV)/.stamp
@@ -82,7 +85,8 @@ demo: setup
 # Retrain the shipped recognizers (models/checkpoints/{bmlp,bgru}) from scratch with the
 # shipped backbone (EfficientNet-Lite0, ImageNet weights) at SHIP_SIZE, on the GrTj
 # training and validation splits of the paper preset's dataset (the one
-# `grasp experiment --preset paper` renders: 224 px, seed 0); prints the test table of
+# `grasp experiment --preset paper` renders: 224 px, seed 0), fits their calibration
+# networks and feature-density gates; prints the test table of
 # models/checkpoints/MODEL_CARD.md.
 SHIP_DATA := data/paper
 SHIP_SIZE := 160
@@ -95,6 +99,7 @@ checkpoints: venv
 	    --val-split grtj_val --seed 0 --input-size $(SHIP_SIZE) \
 	    --out models/checkpoints/$$m --overwrite && \
 	  $(BIN)/grasp calibrate --run models/checkpoints/$$m --data $(SHIP_DATA) --split grtj_val && \
+	  $(BIN)/grasp density --run models/checkpoints/$$m --data $(SHIP_DATA) && \
 	  $(BIN)/grasp evaluate --run models/checkpoints/$$m --data $(SHIP_DATA) \
 	    --splits grtj_clean,clean,ufbg || exit 1; \
 	done
