@@ -40,6 +40,13 @@ def register(subparsers: Any) -> None:
         default=0.95,
         help="share of the evident, rightly recognised validation frames that must pass",
     )
+    p.add_argument(
+        "--norm-share",
+        type=float,
+        default=0.0,
+        help="also a floor on the feature norm, costing this share of the 1 - keep frames "
+        "the gate may block (0: the distance alone)",
+    )
     p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
     add_seed(p, help="MC-mask seed of the validation pass")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -61,6 +68,8 @@ def _run(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.keep <= 1.0:
         raise UserError(f"--keep must lie in (0, 1]; got {args.keep}")
+    if not 0.0 <= args.norm_share < 1.0:
+        raise UserError(f"--norm-share must lie in [0, 1); got {args.norm_share}")
     if not Path(args.data).is_dir():
         raise UserError(f"dataset folder {args.data} does not exist")
     config = load_config(args.run)
@@ -84,6 +93,7 @@ def _run(args: argparse.Namespace) -> int:
         ev.target == fs.targets,
         np.ones(len(fs.targets), bool) if fs.evident is None else fs.evident,
         keep=args.keep,
+        norm_share=args.norm_share,
     )
     path = save_density(args.run, dens)
     metrics_path = Path(args.run) / METRICS_FILE
@@ -92,6 +102,7 @@ def _run(args: argparse.Namespace) -> int:
         **report.to_dict(),
         "train_split": train_split,
         "every": args.every,
+        "norm_share": args.norm_share,
         "val_split": val_split,
         "shrinkage": dens.info.get("shrinkage"),
     }

@@ -3,11 +3,13 @@
 The Gaussian (:mod:`models.inference.density`) is fitted on the backbone features of
 the run's training split — every ``every``-th frame, which is plenty for 4 means and a
 shrunk covariance and spares the backbone most of the split — with the trials' targets
-as classes. The thresholds are chosen on the clean validation split: a floor on the
-feature norm at the ``norm_share · (1 − keep)`` quantile (default: half of the frames the
-gate may cost) and the smallest feature distance that then lets ``keep`` (default 95 %)
-of the evident validation frames the head gets right through both, so the gate costs at
-most 1 − ``keep`` of the clean frames on which autonomy should act. Corrupted frames are
+as classes. The thresholds are chosen on the clean validation split: the smallest
+feature distance that lets ``keep`` (default 95 %) of the evident validation frames the
+head gets right through, so the gate costs at most 1 − ``keep`` of the clean frames on
+which autonomy should act; with ``norm_share`` > 0 also a floor on the feature norm at
+the ``norm_share · (1 − keep)`` quantile, the distance threshold then placed so that
+``keep`` pass both (measured on the corruption benchmark, the distance alone blocked
+more confident errors for the same cost: docs/recognition.md). Corrupted frames are
 never used to place them.
 """
 
@@ -121,7 +123,7 @@ def fit_gate(
     val_evident: np.ndarray,
     *,
     keep: float = 0.95,
-    norm_share: float = 0.5,
+    norm_share: float = 0.0,
 ) -> tuple[FeatureDensity, GateReport]:
     """The density of the training features with its threshold placed on the clean
     validation frames (see the module docstring). Frames of undefined targets (−1) are
