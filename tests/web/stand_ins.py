@@ -140,9 +140,9 @@ class StubViser:
 
     camera_presets = CAMERA_PRESETS
 
-    def __init__(self) -> None:
-        page = b"<!doctype html><title>3-D view</title><body>scene</body>"
-
+    def __init__(
+        self, page: bytes = b"<!doctype html><title>3-D view</title><body>scene</body>"
+    ) -> None:
         class Handler(http.server.BaseHTTPRequestHandler):
             def do_GET(self) -> None:
                 self.send_response(200)

@@ -58,9 +58,41 @@ class ViserFrame {
   private base: URL | null = null;
   private presets: ViewPreset[] = [];
   private current = 0;
+  private markStarted: () => void = () => {};
+  /** Resolves once the first 3-D view has started (see {@link ViserFrame.settle}), or at
+   *  once when the server has none. */
+  readonly started: Promise<void> = new Promise((resolve) => {
+    this.markStarted = resolve;
+  });
+
+  /** Viser runs in this page's process and thread (the frame is same-origin, behind
+   *  /viser/): its start-up after the frame's load event is over a second of script on a
+   *  machine without GPU rendering, during which a key press waits. The view counts as
+   *  started when, after that load, this thread has kept a 100 ms timer on time for
+   *  QUIET_MS; at most START_CAP_MS after the load. */
+  private settle(): void {
+    const QUIET_MS = 400;
+    const START_CAP_MS = 8000;
+    const loadedAt = performance.now();
+    let last = loadedAt;
+    let quietSince = loadedAt;
+    const tick = (): void => {
+      const now = performance.now();
+      if (now - last > 150) quietSince = now; // this thread was busy: start again
+      last = now;
+      if (now - quietSince >= QUIET_MS || now - loadedAt >= START_CAP_MS) {
+        this.frame.dataset["started"] = "true";
+        this.markStarted();
+        return;
+      }
+      window.setTimeout(tick, 100);
+    };
+    window.setTimeout(tick, 100);
+  }
 
   show(url: string | null, presets: ViewPreset[]): void {
     if (url === null) {
+      this.markStarted();
       this.base = null;
       this.frame.hidden = true;
       this.missing.hidden = false;
@@ -103,7 +135,12 @@ class ViserFrame {
       u.searchParams.set("initialCameraPosition", pr.position.join(","));
       u.searchParams.set("initialCameraLookAt", pr.look_at.join(","));
     }
-    if (this.frame.src !== u.toString()) this.frame.src = u.toString();
+    if (this.frame.src !== u.toString()) {
+      if (this.frame.dataset["started"] !== "true") {
+        this.frame.addEventListener("load", () => this.settle(), { once: true });
+      }
+      this.frame.src = u.toString();
+    }
     this.presetsEl.querySelectorAll("button").forEach((b, i) => b.classList.toggle("on", i === this.current));
   }
 }
@@ -430,8 +467,20 @@ function main(me: Me | null): void {
     }
   }
   telemetry.start();
-  if (mayControl) control.start();
-  else readOnly();
+  // The control socket opens (and the page says "control: open") once the 3-D view has
+  // started, so that an operator's first key press does not wait behind its start-up on
+  // this thread; at most CONTROL_WAIT_MS after the page started, e.g. without telemetry.
+  const CONTROL_WAIT_MS = 10_000;
+  if (mayControl) {
+    let controlStarted = false;
+    const startControl = (): void => {
+      if (controlStarted) return;
+      controlStarted = true;
+      control.start();
+    };
+    void viser.started.then(startControl);
+    window.setTimeout(startControl, CONTROL_WAIT_MS);
+  } else readOnly();
   const lease = me === null ? null : new LeaseWidget(me, (msg) => status.show(msg, { error: true }));
 
   const camera = new CameraView(byTestId<HTMLCanvasElement>("camera-view"), (n) =>
