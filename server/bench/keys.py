@@ -173,7 +173,7 @@ def run_keys_bench(
     page_ms: list[float] = []
     first: dict[str, float] = {}
     hold_rows: list[dict[str, float]] = []
-    view_visible: bool | None = None
+    view_visible: float | None = None  # the share of the 3-D view's frame on screen
     rates: dict[str, int] = {}
     load0 = os.getloadavg()[0]
     wall0 = time.monotonic()
@@ -223,12 +223,9 @@ def run_keys_bench(
                     frame.locator("canvas").first.wait_for(state="visible", timeout=60000)
                     settle(page, 2000)  # the scene arrives over viser's socket
                     box = page.locator("[data-testid=viser-frame]").bounding_box()
-                    view_visible = (
-                        box is not None
-                        and box["width"] > 0
-                        and box["y"] >= 0
-                        and box["y"] + box["height"] <= 720
-                    )
+                    if box is not None and box["height"] > 0:
+                        shown = min(box["y"] + box["height"], 720.0) - max(box["y"], 0.0)
+                        view_visible = max(0.0, shown) / box["height"]
                 settle(page, 400)
                 t_start = time.time() * 1e3
                 for i in range(trials):
@@ -281,7 +278,7 @@ def run_keys_bench(
         "recognizer": console.health().model,
         "loop": "thread of the web process" if in_process else "own process",
         "view3d": view3d,
-        "view3d_on_screen": view_visible,
+        "view3d_on_screen_fraction": view_visible,
         "hogs": hogs,
         "cpus": os.cpu_count(),
         "load_avg_1m": [load0, os.getloadavg()[0]],
@@ -305,9 +302,10 @@ def run_keys_bench(
 
 def format_report(r: dict[str, Any]) -> str:
     rec = r["recognizer"] or "none (loop without inference)"
-    view = "3-D view on" if r["view3d"] else "no 3-D view"
-    if r["view3d"] and r["view3d_on_screen"] is False:
-        view += " (NOT on screen)"
+    view = "no 3-D view"
+    if r["view3d"]:
+        shown = r["view3d_on_screen_fraction"]
+        view = f"3-D view on ({'?' if shown is None else f'{100 * shown:.0f} %'} of it on screen)"
     lines = [
         f"keydown → servo command and → page telemetry: {r['trials']} key presses in headless "
         f"Chromium (software GL), {view}, {r['hogs']} CPU hogs, loop ({r['loop']}) "

@@ -455,6 +455,10 @@ def cmd_bench_keys(args: argparse.Namespace) -> int:
         checkpoints=args.checkpoints,
         model=args.model,
         in_process=args.in_process,
+        view3d=args.view3d,
+        hogs=args.hogs,
+        holds=args.holds,
+        hold_s=args.hold_s,
     )
     print(json.dumps(report, indent=2) if args.json else format_report(report))
     return 0
@@ -628,9 +632,23 @@ def register(sub: Commands) -> None:
             "examples:\n"
             "  grasp bench keys\n"
             "  grasp bench keys --trials 40 --json\n"
+            "  grasp bench keys --view3d --holds 3 --hogs 2\n"
         ),
     )
     p.add_argument("--trials", type=int, default=20, help="key presses")
+    p.add_argument(
+        "--view3d",
+        action="store_true",
+        help="run the console with its 3-D view, visible in the page (software GL)",
+    )
+    p.add_argument("--hogs", type=int, default=0, help="CPU-burning processes during the run")
+    p.add_argument(
+        "--holds",
+        type=int,
+        default=0,
+        help="hold → that many times: angle moved vs expected, early releases",
+    )
+    p.add_argument("--hold-s", type=float, dest="hold_s", default=2.0, help="seconds per hold")
     p.add_argument(
         "--in-process",
         action="store_true",
