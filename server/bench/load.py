@@ -26,13 +26,14 @@ at least ``seconds``). For each phase it reports
   rate over the idle rate is the *loop rate ratio*;
 * the deadman stop times: from the moment the control client's last message was sent to
   the moment the loop sent the servos the final commanded wrist angle (the first tick at
-  that angle: its loop time ``t`` plus its read, infer and control sections; the same
-  monotonic clock). The server releases the key ``heartbeat_timeout_s`` after the
-  last input; the claimed bound is that plus one loop cycle. p50/p95/max, how many
-  exceed the bound, and *early releases*: an ack of a message sent while the key was
-  held reported the key released, or the wrist stopped less than
-  ``heartbeat_timeout_s`` after the client's last message (so the loop released the
-  key before that message reached it: a live key released, its heartbeats were late);
+  that angle: its loop time ``t`` plus its read, infer and control sections, or its
+  ``deadman`` section when it has one; the same monotonic clock). The server releases
+  the key ``heartbeat_timeout_s`` after the last input; the claimed bound is that plus
+  one loop cycle. p50/p95/max, how many exceed the bound, and *early releases*: an ack
+  of a message sent while the key was held reported the key released, or the wrist
+  stopped less than ``heartbeat_timeout_s`` after the client's last message (so the
+  loop released the key before that message reached it: a live key released, its
+  heartbeats were late);
 * the heartbeat round trip (sent → its ack received): what the web process adds before
   an input reaches the loop, at most;
 * the legitimate logins: tries, successes (HTTP 200) and their p95 time.
@@ -145,7 +146,8 @@ def _load_main(
 class _Ticks:
     """Telemetry ticks as (when the tick's command went to the servos, commanded wrist
     angle), read by a task. The command goes out after the tick's read, infer and control
-    sections: its loop time ``t`` plus their durations."""
+    sections (its loop time ``t`` plus their durations), or, in a cycle that released a
+    key after its heartbeat timeout, after its ``deadman`` section, the first."""
 
     def __init__(self) -> None:
         self.items: list[tuple[float, float]] = []
@@ -155,7 +157,10 @@ class _Ticks:
             m = json.loads(await tel.recv())
             if m.get("type") == "telemetry":
                 lat = m["latency_ms"]
-                sent = float(m["t"]) + sum(lat.get(f"loop.{k}", 0.0) for k in SECTIONS) / 1e3
+                # A cycle that released a key after its timeout sent the held command in
+                # its first section ("deadman"), before the others.
+                before = ("deadman",) if "loop.deadman" in lat else SECTIONS
+                sent = float(m["t"]) + sum(lat.get(f"loop.{k}", 0.0) for k in before) / 1e3
                 self.items.append((sent, float(m["wrist"]["commanded_deg"])))
             elif m.get("type") == "error":
                 raise RuntimeError(f"telemetry error: {m}")

@@ -13,7 +13,10 @@ still sent whenever the bus is up.
 The deadman runs on the loop's own schedule: when the wrist control unit's heartbeat
 timeout for a held arrow falls before the next cycle, the loop starts that cycle just
 after the timeout instead (:meth:`ControlLoop.next_cycle_at`) and the schedule continues
-from there, so the release does not wait up to one period for the next cycle.
+from there, so the release does not wait up to one period for the next cycle. A cycle
+that starts after a timeout first applies the inputs that have arrived and, when the
+timeout releases a key, sends the held command at once (its ``deadman`` section), before
+the camera read and the recognizer.
 
 Devices are connected from inside the loop (the thread that runs it), so devices with
 thread-bound resources (the simulated arm's GL context) are created where they are used.
@@ -188,6 +191,11 @@ class ControlLoop:
         frame: Frame | None = None
         estimate: Estimate | None = None
 
+        expiry = self.unit.next_expiry()
+        if expiry is not None and now > expiry:
+            with timer.section("deadman"):
+                self._deadman_step(faults)
+
         with timer.section("read"):
             msg = self._cam.ensure(now)
             if msg is not None:
@@ -233,20 +241,7 @@ class ControlLoop:
                     self._last_estimate = estimate
 
         with timer.section("control"):
-            if self.poll_inputs is not None:
-                try:
-                    self.poll_inputs()
-                except Exception as e:
-                    faults.append(f"input: {e}")
-            while True:
-                try:
-                    ev, t_ev = self._events.get_nowait()
-                except queue.Empty:
-                    break
-                try:
-                    self.unit.handle(ev, t_ev)
-                except Exception as e:
-                    faults.append(f"input: {e}")
+            self._apply_inputs(faults)
             t_ctl = self.clock()
             try:
                 command = self.unit.update(
@@ -302,6 +297,45 @@ class ControlLoop:
             except Exception:
                 log.exception("on_tick consumer failed")
         return tick
+
+    def _apply_inputs(self, faults: list[str]) -> None:
+        """Hand every input that has arrived to the wrist control unit, in order."""
+        if self.poll_inputs is not None:
+            try:
+                self.poll_inputs()
+            except Exception as e:
+                faults.append(f"input: {e}")
+        while True:
+            try:
+                ev, t_ev = self._events.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                self.unit.handle(ev, t_ev)
+            except Exception as e:
+                faults.append(f"input: {e}")
+
+    def _deadman_step(self, faults: list[str]) -> None:
+        """A held arrow's heartbeat timeout has passed: take the inputs that have arrived
+        (a late heartbeat still counts), and when the timeout releases a key send the
+        held command now, before the camera read and the recognizer; the control section
+        later in the cycle sends the same command again."""
+        self._apply_inputs(faults)
+        try:
+            released = self.unit.expire(self.clock())
+        except Exception as e:
+            faults.append(f"control: {e}")
+            return
+        if not released or not self._bus.connected:
+            return
+        command = self.unit.command
+        t_send = self.clock()
+        try:
+            self._arm = self.bus.apply(command)
+        except Exception as e:
+            self._bus.failed(t_send, e)
+            faults.append(f"servo bus: {e}")
+            self._arm = _unhealthy(self._arm, t_send, "disconnected")
 
     # -- thread --------------------------------------------------------------------------
     @property

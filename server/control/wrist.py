@@ -287,6 +287,15 @@ class WristControlUnit:
         ]
         return min(due) if due else None
 
+    def expire(self, now: float) -> bool:
+        """Apply the heartbeat timeout up to ``now`` and nothing else (no autonomy
+        decision): True when it released a key. The control loop calls it at the start
+        of the cycle after an expiry, so the held command goes out before that cycle's
+        camera read and recognizer."""
+        before = self._held
+        self._expire_heartbeat(now)
+        return self._held != before
+
     def take_expired(self) -> list[ExpiredKeys]:
         """The keys released by the heartbeat timeout since the last call (oldest first)."""
         out, self._expired = self._expired, []

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from core.errors import UserError
+from hardware.base import ArmState, ServoCommand
 from hardware.config import SimArmConfig
 from hardware.maestro import MaestroBus
 from hardware.opencv_camera import OpenCVCamera
@@ -289,8 +290,17 @@ def test_sim_loop_thread_renders_in_its_own_thread() -> None:
 
 def test_the_loop_runs_its_next_cycle_just_after_a_heartbeat_expiry() -> None:
     """The deadman on the loop's own schedule: the cycle after a silent client's timeout
-    starts right after it (EXPIRY_MARGIN_S), not up to one period later."""
-    loop, clock, _, bus, _ = make_loop(mode="manual")
+    starts right after it (EXPIRY_MARGIN_S), not up to one period later, and sends the
+    held command before its camera read (which takes 20 ms here)."""
+    loop, clock, _, bus, _ = make_loop(mode="manual", read_cost_s=0.02)
+    sent_at: list[float] = []
+    apply = bus.apply
+
+    def timed_apply(cmd: ServoCommand) -> ArmState:
+        sent_at.append(clock.t)
+        return apply(cmd)
+
+    bus.apply = timed_apply  # type: ignore[method-assign]
     loop.run_once()
     assert loop.next_cycle_at(clock.t + loop.period_s) == clock.t + loop.period_s
     loop.submit(InputEvent("keydown", "right"))
@@ -301,10 +311,32 @@ def test_the_loop_runs_its_next_cycle_just_after_a_heartbeat_expiry() -> None:
     # Far from the expiry: the regular schedule; just before it: the expiry instead.
     assert loop.next_cycle_at(pressed + loop.period_s) == pressed + loop.period_s
     assert loop.next_cycle_at(expiry + loop.period_s / 2) == expiry + EXPIRY_MARGIN_S
-    clock.t = expiry + EXPIRY_MARGIN_S
+    started = clock.t = expiry + EXPIRY_MARGIN_S
+    n = len(bus.sent)
     tick = loop.run_once()
     assert loop.unit.held_keys == frozenset()
-    assert tick.command == bus.sent[-1]
+    # Sent twice: at the cycle's start (the deadman section), then after the read.
+    assert "deadman" in tick.timings_ms
+    assert len(bus.sent) == n + 2 and bus.sent[-2] == bus.sent[-1] == tick.command
+    assert sent_at[-2] == started and sent_at[-1] == pytest.approx(started + 0.02)
     # 0.25 s at 60 °/s from 0°, and no further: released at the expiry itself.
-    assert bus.sent[-1].wrist_deg == pytest.approx(timeout * 60.0)
+    assert tick.command.wrist_deg == pytest.approx(timeout * 60.0)
     assert loop.next_cycle_at(clock.t + loop.period_s) == clock.t + loop.period_s
+    assert "deadman" not in loop.run_once().timings_ms  # nothing left to expire
+
+
+def test_a_heartbeat_that_arrived_before_the_expiry_cycle_keeps_the_key() -> None:
+    loop, clock, _, bus, _ = make_loop(mode="manual")
+    loop.run_once()
+    loop.submit(InputEvent("keydown", "right"))
+    pressed = clock.t
+    loop.run_once()
+    timeout = loop.unit.config.heartbeat_timeout_s
+    clock.t = pressed + timeout / 2
+    loop.submit(InputEvent("heartbeat"))  # queued, not yet applied by a cycle
+    clock.t = pressed + timeout + EXPIRY_MARGIN_S  # past the keydown's timeout
+    n = len(bus.sent)
+    tick = loop.run_once()
+    assert loop.unit.held_keys == frozenset({"right"})
+    assert "deadman" in tick.timings_ms  # it looked, took the heartbeat, released nothing
+    assert len(bus.sent) == n + 1  # only the cycle's own send

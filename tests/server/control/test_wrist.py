@@ -468,3 +468,13 @@ def test_next_expiry_is_when_the_first_silent_arrow_holder_is_released() -> None
     assert u.next_expiry() == 1.5  # a (last input 1.25) still holds right
     u.handle(InputEvent("keyup", "right", source="a"), 1.4)
     assert u.next_expiry() is None
+
+
+def test_expire_applies_only_the_timeout_and_says_whether_it_released() -> None:
+    u = unit(manual_rate_deg_s=60.0, heartbeat_timeout_s=0.25)
+    u.handle(InputEvent("keydown", "right", source="a"), 1.0)
+    assert not u.expire(1.25)  # held up to the timeout itself
+    assert u.expire(1.5)
+    assert u.held_keys == frozenset()
+    assert u.command.wrist_deg == pytest.approx(15.0)  # moved until 1.25 only
+    assert not u.expire(2.0)  # nothing left to release
