@@ -198,7 +198,9 @@ class ViserView:
         self._slot_of_class: dict[int, int] = {}
         self._slot_pos: np.ndarray = np.zeros((0, 3))
         self.updates = 0
+        self.messages = 0  # property changes sent to the viewers
         self._h: dict[str, Any] = {}
+        self._sent: dict[tuple[str, str], Any] = {}
 
     @property
     def bound_port(self) -> int | None:
@@ -286,40 +288,63 @@ class ViserView:
         srv.gui.main_panel.minimize()
 
     # -- updates -----------------------------------------------------------------------------
+    def _set(self, handle: str, prop: str, value: Any, atol: float = 0.0) -> None:
+        """Set one property of a scene node, only when it changed: every message makes
+        each viewer render a frame (Viser renders on demand), which on a machine without
+        GPU rendering costs the console page's main thread tens of milliseconds; a scene
+        at rest then sends nothing and is not redrawn. ``atol``: a numeric change smaller
+        than this (too small to see) is not sent either."""
+        key = (handle, prop)
+        old = self._sent.get(key)
+        if old is not None:
+            a, b = np.asarray(old), np.asarray(value)
+            same = (
+                a.shape == b.shape and bool(np.allclose(a, b, rtol=0.0, atol=atol))
+                if atol > 0 and a.dtype.kind in "fi" and b.dtype.kind in "fi"
+                else np.array_equal(a, b)
+            )
+            if same:
+                return
+        self._sent[key] = value
+        setattr(self._h[handle], prop, value)
+        self.messages += 1
+
     def update(self, snap: Snapshot) -> None:
         """Move the arm and the prediction halo to ``snap`` (called at the capped rate)."""
         tick = snap.tick
         pose = self.pose() if self.pose is not None else None
         if pose is not None:
             pos, fwd, roll = pose
-            self._h["arm"].position = np.asarray(pos, np.float64)
-            self._h["arm"].wxyz = mat_to_quat(forearm_frame(fwd, roll))
+            self._set("arm", "position", np.asarray(pos, np.float64), atol=1e-4)  # 0.1 mm
+            self._set("arm", "wxyz", mat_to_quat(forearm_frame(fwd, roll)), atol=1e-3)
         w = math.radians(float(tick.arm.wrist_deg))
-        self._h["hand"].wxyz = np.array([math.cos(w / 2), math.sin(w / 2), 0.0, 0.0])
+        hand = np.array([math.cos(w / 2), math.sin(w / 2), 0.0, 0.0])
+        self._set("hand", "wxyz", hand, atol=1e-3)  # about 0.1°
         gap = 0.008 if tick.arm.gripper_closed else 0.035
-        self._h["left"].position = (0.0, gap, 0.0)
-        self._h["right"].position = (0.0, -gap, 0.0)
+        self._set("left", "position", (0.0, gap, 0.0))
+        self._set("right", "position", (0.0, -gap, 0.0))
         est = tick.estimate
-        halo = self._h["halo"]
         slot = None if est is None else self._slot_of_class.get(int(est.target))
         if est is None or slot is None:
-            halo.visible = False
+            self._set("halo", "visible", False)
             text = "no prediction"
         else:
             # Green only where autonomy may act: never in manual mode.
             theta = math.inf if snap.mode == "manual" else snap.threshold
             color, opacity = halo_style(est.p_calibrated, theta)
             x, y, z = (float(c) for c in self._slot_pos[slot])
-            halo.position = (x, y, z + 0.06)
-            halo.color = color
-            halo.opacity = opacity
-            halo.visible = True
+            self._set("halo", "position", (x, y, z + 0.06))
+            self._set("halo", "color", color)
+            self._set("halo", "opacity", float(opacity), atol=0.05)
+            self._set("halo", "visible", True)
             rule = "manual: autonomy off" if snap.mode == "manual" else f"θ {snap.threshold:.2f}"
             text = f"**target** {est.target_name}  **p** {est.p_calibrated:.2f} ({rule})"
-        self._h["status"].content = (
+        self._set(
+            "status",
+            "content",
             f"{text}  \n**wrist** {tick.arm.wrist_deg:+.0f}°  "
             f"**gripper** {'closed' if tick.arm.gripper_closed else 'open'}  "
-            f"**autonomy** {getattr(tick.autonomy.state, 'value', tick.autonomy.state)}"
+            f"**autonomy** {getattr(tick.autonomy.state, 'value', tick.autonomy.state)}",
         )
         self.updates += 1
 
@@ -356,6 +381,7 @@ class ViserView:
         with contextlib.suppress(Exception):
             hide_software_webgl_toast(self.server)
         self._build_scene()
+        self._sent.clear()
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="viser-view", daemon=True)
         self._thread.start()

@@ -203,3 +203,18 @@ def test_viser_software_rendering_toast_is_closed_for_each_client() -> None:
     callbacks[0](Client())  # type: ignore[operator]
     assert len(sent) == 1 and isinstance(sent[0], RemoveNotificationMessage)
     assert sent[0].uuid == "webgl-software-rendering"
+
+
+def test_a_scene_at_rest_sends_nothing_and_a_turned_wrist_only_the_hand(
+    view: _Signalling,
+) -> None:
+    """Each property sent makes every viewer render a frame: unchanged ones are not sent."""
+    snap = make_snapshot(2)
+    view.update(snap)
+    sent = view.messages
+    assert sent > 0
+    view.update(make_snapshot(2))  # the same state again, as a later tick at rest
+    assert view.messages == sent
+    arm = replace(snap.tick.arm, wrist_deg=snap.tick.arm.wrist_deg + 10.0)
+    view.update(replace(snap, tick=replace(snap.tick, arm=arm)))  # type: ignore[arg-type]
+    assert view.messages == sent + 2  # the hand's turn and the status line
