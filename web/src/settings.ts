@@ -1,9 +1,10 @@
 // Shared-control settings: mode, threshold θ (slider + number, step 0.002 as in the
-// paper's sweep), override hold time and model. Changes are PUT to /api/settings;
+// paper's sweep), override hold time, model and the run folder it comes from (GET
+// /api/settings/runs, PUT /api/settings/run). Changes are PUT to /api/settings;
 // the values the loop actually uses come back in telemetry and are shown unless the
 // operator is editing that control right now.
 
-import { getSettings, putSettings } from "./api";
+import { getRuns, getSettings, putRun, putSettings } from "./api";
 import { byTestId, setText } from "./dom";
 import type { StatusLine } from "./status";
 import { LIMITS, MODEL_NAMES } from "./wire";
@@ -24,6 +25,7 @@ export class SettingsPanel {
   private readonly number = byTestId<HTMLInputElement>("theta-input");
   private readonly suspend = byTestId<HTMLInputElement>("suspend-input");
   private readonly model = byTestId<HTMLSelectElement>("model-select");
+  private readonly run = document.createElement("select");
   private readonly modeButtons = [byTestId("mode-shared"), byTestId("mode-manual")];
   private readonly effective = byTestId("effective-theta");
   private readonly lockNote = byTestId("settings-lock");
@@ -40,6 +42,22 @@ export class SettingsPanel {
     this.suspend.min = String(SUSPEND.min);
     this.suspend.max = String(SUSPEND.max);
     this.model.replaceChildren(...MODEL_NAMES.map((m: ModelName) => new Option(m.toUpperCase(), m)));
+    // The run folders the console offers, in the model's row (a folder of grasp adapt).
+    this.run.dataset["testid"] = "run-select";
+    this.run.setAttribute("aria-label", "run folder");
+    this.run.title = "the run folder the model comes from (runs_dir, grasp adapt); shipped: the model's own";
+    this.run.style.maxWidth = "10em";
+    this.run.replaceChildren(new Option("shipped", ""));
+    const cell = document.createElement("span");
+    cell.style.display = "flex";
+    cell.style.gap = "0.3em";
+    this.model.replaceWith(cell);
+    cell.append(this.model, this.run);
+    this.run.addEventListener("change", () => {
+      this.switchRun(this.run.value === "" ? null : this.run.value);
+      this.run.blur();
+    });
+    this.loadRuns();
     this.slider.addEventListener("input", () => {
       const v = roundTheta(Number(this.slider.value));
       this.number.value = v.toFixed(3);
@@ -97,7 +115,7 @@ export class SettingsPanel {
     if (reason === this.locked) return;
     this.locked = reason;
     const readOnly = document.body.classList.contains("observer");
-    const controls = [...this.modeButtons, this.slider, this.number, this.suspend, this.model] as (
+    const controls = [...this.modeButtons, this.slider, this.number, this.suspend, this.model, this.run] as (
       | HTMLButtonElement
       | HTMLInputElement
       | HTMLSelectElement
@@ -175,6 +193,39 @@ export class SettingsPanel {
     }, 120);
   }
 
+  /** The run folders and the one in use, into the run picker. */
+  private loadRuns(): void {
+    getRuns()
+      .then((r) => {
+        const options = r.runs.map((x) => {
+          const acc = x.eval_accuracy === null ? "" : `, accuracy ${(100 * x.eval_accuracy).toFixed(1)} %`;
+          return new Option(`${x.name} (${x.kind}${acc})`, x.name);
+        });
+        this.run.replaceChildren(new Option("shipped", ""), ...options);
+        this.run.value = r.active ?? "";
+      })
+      .catch(() => {
+        this.run.title = "the console lists no run folders";
+      });
+  }
+
+  private switchRun(name: string | null): void {
+    this.inFlight++;
+    this.setStatus("saving…", false);
+    putRun(name)
+      .then((s) => {
+        this.inFlight--;
+        this.apply(s);
+        this.setStatus(name === null ? "running the shipped model" : `running ${name}`, false);
+        this.loadRuns();
+      })
+      .catch((e: unknown) => {
+        this.inFlight--;
+        this.setStatus(`not switched: ${e instanceof Error ? e.message : String(e)}`, true);
+        this.loadRuns(); // show the run in force again
+      });
+  }
+
   private send(patch: SettingsUpdate): void {
     this.inFlight++;
     this.setStatus("saving…", false);
@@ -183,6 +234,7 @@ export class SettingsPanel {
         this.inFlight--;
         this.apply(s);
         this.setStatus("saved", false);
+        if (patch.model !== undefined) this.loadRuns(); // a model switch leaves the run
       })
       .catch((e: unknown) => {
         this.inFlight--;
