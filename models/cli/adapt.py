@@ -44,10 +44,10 @@ def _command(args: argparse.Namespace) -> str:
     for key, default in defaults.items():
         if getattr(args, key) != default and not (key == "eval_fraction" and args.eval):
             parts += [f"--{key.replace('_', '-')}", f"{getattr(args, key):g}"]
-    if args.T is not None:
-        parts += ["--T", str(args.T)]
-    if args.seed != 0:
-        parts += ["--seed", str(args.seed)]
+    unset: tuple[tuple[str, object], ...] = (("T", None), ("seed", 0))
+    for flag, value in unset:  # the options of positive_int and add_seed
+        if getattr(args, flag) != value:
+            parts += [f"--{flag}", str(getattr(args, flag))]
     return " ".join(shlex.quote(p) for p in parts)
 
 

@@ -244,10 +244,10 @@ def fine_tune(
     with torch_threads(cfg.threads):
         head = copy.deepcopy(head)
         if cfg.restandardize:
-            x = np.asarray(train.feats, dtype=np.float32)
+            feats = np.asarray(train.feats, dtype=np.float32)
             head.set_input_stats(
-                torch.from_numpy(np.ascontiguousarray(x.mean(axis=0))),
-                torch.from_numpy(np.ascontiguousarray(x.std(axis=0, ddof=1))),
+                torch.from_numpy(np.ascontiguousarray(feats.mean(axis=0))),
+                torch.from_numpy(np.ascontiguousarray(feats.std(axis=0, ddof=1))),
             )
         torch.manual_seed(cfg.seed)
         rng = np.random.default_rng(cfg.seed)

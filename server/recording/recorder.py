@@ -270,6 +270,14 @@ class ConsoleRecording:
                 log.debug("no pose for the recording", exc_info=True)
         w.tick(snap, pose)
 
+    def on_settings(self) -> None:
+        """The settings changed outside a tick (a switch of run folder): write them now,
+        without waiting for the next tick to carry them."""
+        w = self._writer
+        if w is None or self.settings_of is None:
+            return
+        w.put(("settings", self.settings_of(), time.time_ns()))
+
     def on_input(self, msg: Any, source: str | None) -> None:
         w = self._writer
         if w is None or msg.type in NOT_RECORDED:

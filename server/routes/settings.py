@@ -182,6 +182,9 @@ async def put_run(
         after = await select(choice.run)
     except UserError as e:
         raise HTTPException(status_code=409, detail=str(e)) from None
+    recording = getattr(request.app.state, "recording", None)
+    if recording is not None:  # the switch is in the file even if no tick follows it
+        recording.on_settings()
     await run_in_threadpool(
         auth.audit.write,
         "model.switch",
