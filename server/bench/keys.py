@@ -9,10 +9,10 @@ key press is handed to the browser:
 * **servo**: the first servo command that turns the wrist: the tick whose command
   changed, at the moment its "send" section began (tick start + read + infer + control
   times), on the machine's monotonic clock;
-* **page**: the first telemetry message the page receives whose commanded wrist angle
-  differs from the one before the press (what the operator sees move), on the wall
-  clock the browser and this process share (a probe added to the page's telemetry
-  socket records it; the console's own code is unchanged).
+* **page**: the first telemetry message the page receives of that tick or a later one
+  (the first that shows the manual command), on the wall clock the browser and this
+  process share (a probe added to the page's telemetry socket records each message's
+  tick and arrival; the console's own code is unchanged).
 
 The control loop runs in its own process as in the product (``--in-process``: a thread
 of the web process). The path is the whole one an operator's key takes: browser event →
@@ -52,13 +52,12 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking"]
 
 #: Added to the console page before its scripts run: records, for the page's telemetry
-#: socket, when each telemetry message arrived and when the commanded wrist angle first
-#: differed from ``base`` after ``armed`` was set.
+#: socket, when each telemetry message arrived (wall clock, ms) with its seq and tick.
 PAGE_PROBE = """
 (() => {
   if (window.top !== window) return;
   const Native = window.WebSocket;
-  const probe = { last: null, base: null, armed: false, hit: null, times: [], seqs: [] };
+  const probe = { last: null, times: [], seqs: [], ticks: [] };
   window.__keysProbe = probe;
   class Probed extends Native {
     constructor(url, protocols) {
@@ -72,9 +71,8 @@ PAGE_PROBE = """
         const now = performance.timeOrigin + performance.now();
         probe.times.push(now);
         probe.seqs.push(m.seq);
-        const deg = m.wrist.commanded_deg;
-        if (probe.armed && deg !== probe.base) { probe.hit = now; probe.armed = false; }
-        probe.last = deg;
+        probe.ticks.push(m.tick);
+        probe.last = m.wrist.commanded_deg;
       });
     }
   }
@@ -82,7 +80,11 @@ PAGE_PROBE = """
 })();
 """
 
-_ARM = "() => { const p = window.__keysProbe; p.base = p.last; p.hit = null; p.armed = true; }"
+#: The arrival time of the first telemetry message of tick ``t`` or later (null: none yet).
+_ARRIVED = (
+    "(t) => { const p = window.__keysProbe; const i = p.ticks.findIndex((k) => k >= t);"
+    " return i < 0 ? null : p.times[i]; }"
+)
 _REASSERTED = (
     "() => Number(document.querySelector('[data-testid=held-keys]').dataset.reasserted || '0')"
 )
@@ -146,7 +148,14 @@ def run_keys_bench(
     )
     speed = float(console.config.manual_rate_deg_s)
     moved = threading.Event()
-    state: dict[str, Any] = {"last": None, "armed": False, "at": 0.0, "t0": 0.0, "deg": None}
+    state: dict[str, Any] = {
+        "last": None,
+        "armed": False,
+        "at": 0.0,
+        "t0": 0.0,
+        "deg": None,
+        "tick": 0,
+    }
 
     def on_tick(snap: Any) -> None:
         tick = snap.tick
@@ -156,6 +165,7 @@ def run_keys_bench(
             ms = sum(tick.timings_ms.get(k, 0.0) for k in ("read", "infer", "control"))
             state["armed"] = False
             state["at"] = tick.t + ms / 1e3
+            state["tick"] = int(tick.index)
             moved.set()
         state["last"] = deg
         state["deg"] = float(deg)
@@ -179,8 +189,8 @@ def run_keys_bench(
     wall0 = time.monotonic()
 
     def press(page: Any, key: str, i: int) -> tuple[float, float]:
-        """Key down; (ms to the servo command, ms to the page's telemetry)."""
-        page.evaluate(_ARM)
+        """Key down; (ms to the servo command, ms until the page received the telemetry
+        of the tick that sent it, or a later one)."""
         moved.clear()
         t0 = time.monotonic()
         w0 = time.time()
@@ -189,8 +199,8 @@ def run_keys_bench(
         page.keyboard.down(key)
         if not moved.wait(5.0):
             raise RuntimeError(f"press {i}: no servo command within 5 s of {key}")
-        page.wait_for_function("() => window.__keysProbe.hit !== null", timeout=5000)
-        hit = float(page.evaluate("() => window.__keysProbe.hit"))
+        page.wait_for_function(f"() => ({_ARRIVED})({state['tick']}) !== null", timeout=5000)
+        hit = float(page.evaluate(_ARRIVED, state["tick"]))
         return (state["at"] - t0) * 1e3, hit - w0 * 1e3
 
     def settle(page: Any, ms: float) -> None:
