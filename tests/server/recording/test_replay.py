@@ -63,14 +63,14 @@ def test_same_model_replay_reproduces_the_recorded_estimates_exactly(tmp_path: P
     path = record_run(tmp_path, model="bgru", targets=[2, 0])
     r = replay(path, CHECKPOINTS / "bgru")
     assert r["seed"] == 7 and r["camera_format"] == "png"
-    assert r["compared"] > 20
+    assert r["compared"] >= 10  # ticks of two reaches: fewer when the loop ran slow
     # trial 0 before the first reach, then one trial of dropout masks per reach
     assert {row["trial"] for row in r["rows"]} == {0, 1, 2}
     # The two reaches were recorded from their first frame: bit for bit (probs, p̂,
     # target). Trial 0 began before the recording did; its first frames are not in it.
     whole = [row for row in r["rows"] if row["from_trial_start"]]
     assert {row["trial"] for row in whole} == {1, 2}
-    assert r["reproducible"] == len(whole) > 20
+    assert r["reproducible"] == len(whole) >= 10
     assert r["reproducible_identical"] == r["reproducible"]
     assert all(row["same"] for row in whole)
     assert r["agreement"] > 0.9
@@ -102,7 +102,9 @@ def test_calibrator_replay_rescores_the_recorded_estimates(tmp_path: Path) -> No
 
     path = record_run(tmp_path, model="bgru", targets=[1], camera="jpeg")
     same = replay(path, None, calibrator=CHECKPOINTS / "bgru")
-    assert same["replay_model"] == "bgru-calibrator" and same["compared"] > 20
+    # How many ticks a reach lasts depends on how fast the loop ran (about 30 at 30 Hz; 20
+    # on a loaded machine): a few are enough to compare.
+    assert same["replay_model"] == "bgru-calibrator" and same["compared"] >= 5
     assert same["compared"] == same["frames"]  # frames without an estimate are left out
     assert same["identical"] == same["compared"] and same["max_abs_dp"] == 0.0
 
