@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 ray = pytest.importorskip(
@@ -68,6 +69,41 @@ def _numbers(path: Path) -> dict[str, Any]:
     return doc
 
 
+def _same_results(a: Path, b: Path, model: str) -> int:
+    """Every per-frame result file of ``model``'s runs under experiment folder ``a`` equals
+    the one under ``b``, array by array; returns how many were compared."""
+    files = sorted((a / "results").rglob(f"{model}/*.npz"))
+    for f in files:
+        got, want = np.load(f), np.load(b / f.relative_to(a))
+        assert sorted(got.files) == sorted(want.files), f
+        for k in got.files:
+            np.testing.assert_array_equal(got[k], want[k], err_msg=f"{f.relative_to(a)}: {k}")
+    return len(files)
+
+
+def test_a_one_model_sweep_on_ray_gives_the_local_runs_results(
+    ray_instance: None, local_run: tuple[Path, dict[str, Any]], tmp_path: Path
+) -> None:
+    """``make test``'s size of the sweep below: every kind of unit (dataset splits,
+    features, training, calibration, evaluation) runs as a Ray task, for one model, and
+    gives the local run's per-frame results bit for bit."""
+    from models.experiment.sweep import parse_sweep, run_sweep
+
+    sweep = parse_sweep(
+        {"preset": "tiny", "seeds": [0], "backbones": ["random"], "models": ["BMLP"]}
+    )
+    out = tmp_path / "sweep"
+    doc = run_sweep(sweep, out, executor=RayExecutor(), progress=False)
+    assert [(c["backbone"], c["calibrator"]) for c in doc["cells"]] == [("random", "calnet")]
+    ref_out, reference = local_run
+    assert _same_results(out / "random" / "seed-0", ref_out, "BMLP") >= 5
+    cell = _numbers(out / "random" / "calnet" / "seed-0" / "metrics.json")
+    assert {ds: acc["BMLP"] for ds, acc in cell["accuracy"].items()} == {
+        ds: acc["BMLP"] for ds, acc in reference["accuracy"].items()
+    }
+
+
+@pytest.mark.long
 def test_a_tiny_sweep_on_ray_gives_the_metrics_of_the_local_run(
     ray_instance: None, local_run: tuple[Path, dict[str, Any]], tmp_path: Path
 ) -> None:
@@ -118,15 +154,25 @@ def die_once_mid_unit(marker: str, fn: Callable[..., Any], *args: Any) -> Any:
     return fn(*args)
 
 
+@pytest.mark.parametrize(
+    "models",
+    [pytest.param(("BGRU",), id="BGRU"), pytest.param(None, id="all", marks=pytest.mark.long)],
+)
 def test_a_task_killed_mid_run_is_retried_to_the_same_result(
-    ray_instance: None, local_run: tuple[Path, dict[str, Any]], tmp_path: Path
+    ray_instance: None,
+    local_run: tuple[Path, dict[str, Any]],
+    tmp_path: Path,
+    models: tuple[str, ...] | None,
 ) -> None:
+    """``make test`` runs it for one model's units and compares their per-frame results;
+    ``make test-long`` for every model, comparing the whole metrics.json."""
     ref_out, reference = local_run
     out = tmp_path / "exp"
     # The reference's dataset (its features are cached: same random weights), so only
     # the training, calibration and evaluation units run here.
+    chosen = {} if models is None else {"models": models}
     plan = plan_experiment(
-        TINY, out, seed=0, backbone="random", dataset=ref_out / "dataset", progress=False
+        TINY, out, seed=0, backbone="random", dataset=ref_out / "dataset", progress=False, **chosen
     )
     marker = tmp_path / "killed"
     victim = "evaluate:" + str(out.resolve() / "runs" / "sytj" / "BGRU")
@@ -141,8 +187,10 @@ def test_a_task_killed_mid_run_is_retried_to_the_same_result(
     pid, first = marker.read_text().split()
     assert int(pid) != os.getpid() and first == "Clean.npz"  # it died after one of four
     assert set(ran) == {u.key for u in plan.units}
-    finish_experiment(plan, ran)
-    assert _numbers(out / "metrics.json") == reference
+    assert _same_results(out, ref_out, "BGRU") >= 5
+    if models is None:
+        finish_experiment(plan, ran)
+        assert _numbers(out / "metrics.json") == reference
 
 
 def test_a_failing_unit_reports_its_error(ray_instance: None, tmp_path: Path) -> None:
