@@ -37,13 +37,13 @@ from tqdm import tqdm
 from core.errors import UserError
 from models.inference.checkpoint import Run, RunConfig
 from models.inference.feature_set import FeatureSet
-from models.inference.heads import GRUHead, Head
+from models.inference.heads import Head
 from models.inference.mc import torch_threads
 from models.inference.recognizer import BayesianRecognizer
 from models.metrics.classification import calibration_errors
 from models.metrics.reliability import acting_rate, confident_error_rate, error_auroc
 from models.training.losses import aleatoric_loss, l2_penalty
-from models.training.train import read_only_tensor, score
+from models.training.train import score, train_epoch
 
 log = logging.getLogger(__name__)
 
@@ -221,19 +221,6 @@ def _loss(head: Head, logits: torch.Tensor, logvar: Any, y: torch.Tensor, cfg: A
     return data + l2_penalty(head, cfg.l2)
 
 
-def _padded(fs: FeatureSet, ids: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    rows = [fs.trials[i] for i in ids]
-    L = max(len(r) for r in rows)
-    x = np.zeros((len(rows), L, fs.dim), np.float32)
-    y = np.zeros((len(rows), L), np.int64)
-    valid = np.zeros((len(rows), L), bool)
-    for b, r in enumerate(rows):
-        x[b, : len(r)] = np.asarray(fs.feats)[r]
-        y[b, : len(r)] = fs.targets[r]
-        valid[b, : len(r)] = True
-    return torch.as_tensor(x), torch.as_tensor(y), torch.as_tensor(valid)
-
-
 def fine_tune(
     head: Head, train: FeatureSet, held: FeatureSet, cfg: AdaptConfig, *, progress: bool = True
 ) -> tuple[Head, int, list[dict[str, float]]]:
@@ -256,42 +243,25 @@ def fine_tune(
         history = [{"epoch": 0.0, **{f"val_{k}": v for k, v in start.items()}}]
         best_ce, best_epoch, bad = start["ce"], 0, 0
         best_state = {k: v.clone() for k, v in head.state_dict().items()}
-        recurrent = isinstance(head, GRUHead)
         bar = tqdm(range(1, cfg.epochs + 1), desc="adapt", unit="epoch", disable=not progress)
         for epoch in bar:
-            head.train()
-            losses = []
-            if recurrent:
-                order = rng.permutation(len(train.trials))
-                for s in range(0, len(order), cfg.batch_size):
-                    x, y, valid = _padded(train, [int(i) for i in order[s : s + cfg.batch_size]])
-                    logits, logvar, _ = head(x)
-                    lv = logvar[valid] if logvar is not None else None
-                    loss = _loss(head, logits[valid], lv, y[valid], cfg)
-                    opt.zero_grad()
-                    loss.backward()
-                    opt.step()
-                    losses.append(float(loss.detach()))
-            else:
-                order = rng.permutation(len(train))
-                xs, ys = read_only_tensor(np.asarray(train.feats)), torch.as_tensor(train.targets)
-                for s in range(0, len(order), cfg.batch_size):
-                    idx = torch.as_tensor(order[s : s + cfg.batch_size])
-                    logits, logvar = head(xs[idx])
-                    loss = _loss(head, logits, logvar, ys[idx], cfg)
-                    opt.zero_grad()
-                    loss.backward()
-                    opt.step()
-                    losses.append(float(loss.detach()))
+            train_loss = train_epoch(
+                head,
+                train,
+                opt,
+                rng,
+                batch_size=cfg.batch_size,
+                loss=lambda logits, logvar, y: _loss(head, logits, logvar, y, cfg),
+            )
             v = score(head, held)
             history.append(
                 {
                     "epoch": float(epoch),
-                    "train_loss": float(np.mean(losses)),
+                    "train_loss": train_loss,
                     **{f"val_{k}": val for k, val in v.items()},
                 }
             )
-            bar.set_postfix(loss=f"{np.mean(losses):.3f}", val_acc=f"{v['accuracy']:.3f}")
+            bar.set_postfix(loss=f"{train_loss:.3f}", val_acc=f"{v['accuracy']:.3f}")
             if v["ce"] < best_ce - 1e-5:
                 best_ce, best_epoch, bad = v["ce"], epoch, 0
                 best_state = {k: t.clone() for k, t in head.state_dict().items()}

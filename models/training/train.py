@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -106,6 +107,50 @@ def _pad_trials(fs: FeatureSet, trial_ids: list[int]) -> tuple[Tensor, Tensor, T
     return torch.as_tensor(x), torch.as_tensor(y), torch.as_tensor(valid)
 
 
+#: (logits, log-variance or None, targets) → the loss of one batch.
+LossFn = Callable[[Tensor, "Tensor | None", Tensor], Tensor]
+
+
+def train_epoch(
+    head: Head,
+    train: FeatureSet,
+    opt: torch.optim.Optimizer,
+    rng: np.random.Generator,
+    *,
+    batch_size: int,
+    loss: LossFn,
+) -> float:
+    """One pass of ``opt`` over ``train`` in an order drawn from ``rng``: whole trials
+    (padded, the padding masked out) for a recurrent head, frames otherwise. ``loss`` maps
+    (logits, log-variance or None, targets) to the batch's loss. Returns the mean loss."""
+    head.train()
+    losses = []
+    if head.spec.recurrent:
+        order = rng.permutation(len(train.trials))
+        for s in range(0, len(order), batch_size):
+            ids = [int(i) for i in order[s : s + batch_size]]
+            x, y, valid = _pad_trials(train, ids)
+            logits, logvar, _ = head(x)
+            lv = logvar[valid] if logvar is not None else None
+            step = loss(logits[valid], lv, y[valid])
+            opt.zero_grad()
+            step.backward()
+            opt.step()
+            losses.append(float(step.detach()))
+    else:
+        order = rng.permutation(len(train))
+        xs, ys = read_only_tensor(train.feats), torch.as_tensor(train.targets)
+        for s in range(0, len(order), batch_size):
+            idx = torch.as_tensor(order[s : s + batch_size])
+            logits, logvar = head(xs[idx])
+            step = loss(logits, logvar, ys[idx])
+            opt.zero_grad()
+            step.backward()
+            opt.step()
+            losses.append(float(step.detach()))
+    return float(np.mean(losses))
+
+
 def deterministic_logits(head: Head, fs: FeatureSet, *, batch_trials: int = 64) -> np.ndarray:
     """One deterministic pass (dropout off) over a split: logits (N, C) in row order."""
     head.eval()
@@ -178,33 +223,16 @@ def _train_head(
         range(1, cfg.epochs + 1), desc=f"train {cfg.model}", unit="epoch", disable=not progress
     )
     for epoch in bar:
-        head.train()
-        losses = []
-        if spec.recurrent:
-            order = rng.permutation(len(train.trials))
-            for s in range(0, len(order), cfg.batch_size):
-                ids = [int(i) for i in order[s : s + cfg.batch_size]]
-                x, y, valid = _pad_trials(train, ids)
-                logits, logvar, _ = head(x)
-                lv = logvar[valid] if logvar is not None else None
-                loss = _loss(head, logits[valid], lv, y[valid], cfg)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                losses.append(float(loss.detach()))
-        else:
-            order = rng.permutation(len(train))
-            xs, ys = read_only_tensor(train.feats), torch.as_tensor(train.targets)
-            for s in range(0, len(order), cfg.batch_size):
-                idx = torch.as_tensor(order[s : s + cfg.batch_size])
-                logits, logvar = head(xs[idx])
-                loss = _loss(head, logits, logvar, ys[idx], cfg)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
-                losses.append(float(loss.detach()))
+        train_loss = train_epoch(
+            head,
+            train,
+            opt,
+            rng,
+            batch_size=cfg.batch_size,
+            loss=lambda logits, logvar, y: _loss(head, logits, logvar, y, cfg),
+        )
         v = score(head, val)
-        row = {"epoch": float(epoch), "train_loss": float(np.mean(losses))}
+        row = {"epoch": float(epoch), "train_loss": train_loss}
         row.update({f"val_{k2}": v2 for k2, v2 in v.items()})
         history.append(row)
         bar.set_postfix(loss=f"{row['train_loss']:.3f}", val_acc=f"{v['accuracy']:.3f}")
