@@ -106,6 +106,31 @@ def split_fingerprint(split: SplitLike) -> str:
     return "frames:" + h.hexdigest()
 
 
+def cached_features(
+    npy: Path, key: dict[str, Any], frames: int, compute: Callable[[], np.ndarray]
+) -> np.ndarray:
+    """Features (``frames``, D) kept in ``npy`` with ``key`` beside it (the same name,
+    ``.json``): read back when the key matches and the row count is right, otherwise
+    computed by ``compute`` and written (the array atomically, then its key), so an
+    interrupted write is never read as a finished one."""
+    meta = npy.with_suffix(".json")
+    if npy.is_file() and meta.is_file():
+        try:
+            if json.loads(meta.read_text()) == key:
+                x = np.load(npy)
+                if x.shape[0] == frames:
+                    return np.asarray(x, dtype=np.float32)
+        except (OSError, ValueError):
+            pass
+    x = compute()
+    npy.parent.mkdir(parents=True, exist_ok=True)
+    tmp = npy.with_name(npy.name + ".partial.npy")
+    np.save(tmp, x)
+    os.replace(tmp, npy)
+    write_json_atomic(meta, key)
+    return x
+
+
 def _cached(npy: Path, meta_path: Path, expect: dict[str, Any]) -> np.ndarray | None:
     if not (npy.is_file() and meta_path.is_file()):
         return None

@@ -10,8 +10,6 @@ test splits are never used for fitting.
 
 from __future__ import annotations
 
-import json
-import os
 import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -106,18 +104,14 @@ def corrupted_features(
     for the same split content, backbone and seed."""
     from tqdm import tqdm
 
-    from core.atomic import write_json_atomic
-    from models.backbone.features import FEATURES_DIR, split_fingerprint
+    from models.backbone.features import FEATURES_DIR, cached_features, split_fingerprint
     from sim.dataset import load_split
 
     root = Path(dataset_root)
     sp = load_split(root, split)
     ids = np.asarray(sp.labels["frame"]).astype(np.int64)
     draw = draw_corruptions(ids, seed=seed, split=split)
-    folder = root / FEATURES_DIR / str(backbone.id)
-    npy = folder / f"{split}.corrupted-seed{seed}.npy"
-    meta = npy.with_suffix(".json")
-    expect = {
+    key = {
         "version": 1,
         "backbone_id": str(backbone.id),
         "split": split,
@@ -125,24 +119,22 @@ def corrupted_features(
         "frames": int(ids.size),
         "seed": int(seed),
     }
-    if npy.is_file() and meta.is_file():
-        try:
-            if json.loads(meta.read_text()) == expect:
-                x = np.load(npy)
-                if x.shape[0] == ids.size:
-                    return np.asarray(x, dtype=np.float32), draw
-        except (OSError, ValueError):
-            pass
-    feats = []
-    bar = tqdm(total=int(ids.size), desc=f"corrupted {split}", unit="frame", disable=not progress)
-    for b in corrupted_batches(sp.frames.iter_batches(batch), ids, draw, seed=seed, split=split):
-        feats.append(np.asarray(backbone.features(b), dtype=np.float32))
-        bar.update(len(b))
-    bar.close()
-    x = np.concatenate(feats, axis=0) if feats else np.zeros((0, backbone.feature_dim), np.float32)
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = npy.with_name(npy.name + ".partial.npy")
-    np.save(tmp, x)
-    os.replace(tmp, npy)
-    write_json_atomic(meta, expect)
-    return x, draw
+
+    def compute() -> np.ndarray:
+        feats = []
+        bar = tqdm(
+            total=int(ids.size), desc=f"corrupted {split}", unit="frame", disable=not progress
+        )
+        batches = corrupted_batches(
+            sp.frames.iter_batches(batch), ids, draw, seed=seed, split=split
+        )
+        for b in batches:
+            feats.append(np.asarray(backbone.features(b), dtype=np.float32))
+            bar.update(len(b))
+        bar.close()
+        if not feats:
+            return np.zeros((0, backbone.feature_dim), np.float32)
+        return np.concatenate(feats, axis=0)
+
+    npy = root / FEATURES_DIR / str(backbone.id) / f"{split}.corrupted-seed{seed}.npy"
+    return cached_features(npy, key, int(ids.size), compute), draw

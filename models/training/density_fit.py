@@ -15,8 +15,6 @@ never used to place them.
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,8 +46,7 @@ def subsampled_features(
     content and backbone)."""
     from tqdm import tqdm
 
-    from core.atomic import write_json_atomic
-    from models.backbone.features import FEATURES_DIR, split_fingerprint
+    from models.backbone.features import FEATURES_DIR, cached_features, split_fingerprint
     from sim.dataset import load_split
 
     if every < 1:
@@ -58,10 +55,7 @@ def subsampled_features(
     sp = load_split(root, split)
     rows = np.arange(0, len(sp.frames), every)
     targets = np.asarray(sp.labels["target"]).astype(np.int64)[rows]
-    folder = root / FEATURES_DIR / str(backbone.id)
-    npy = folder / f"{split}.every{every}.npy"
-    meta = npy.with_suffix(".json")
-    expect = {
+    key = {
         "version": 1,
         "backbone_id": str(backbone.id),
         "split": split,
@@ -69,27 +63,20 @@ def subsampled_features(
         "frames": int(rows.size),
         "every": int(every),
     }
-    if npy.is_file() and meta.is_file():
-        try:
-            if json.loads(meta.read_text()) == expect:
-                x = np.load(npy)
-                if x.shape[0] == rows.size:
-                    return np.asarray(x, dtype=np.float32), targets, rows
-        except (OSError, ValueError):
-            pass
-    feats = []
-    bar = tqdm(total=int(rows.size), desc=f"features {split}", unit="frame", disable=not progress)
-    for b in sp.frames.iter_batches(batch, rows):
-        feats.append(np.asarray(backbone.features(b), dtype=np.float32))
-        bar.update(len(b))
-    bar.close()
-    x = np.concatenate(feats, axis=0)
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = npy.with_name(npy.name + ".partial.npy")
-    np.save(tmp, x)
-    os.replace(tmp, npy)
-    write_json_atomic(meta, expect)
-    return x, targets, rows
+
+    def compute() -> np.ndarray:
+        feats = []
+        bar = tqdm(
+            total=int(rows.size), desc=f"features {split}", unit="frame", disable=not progress
+        )
+        for b in sp.frames.iter_batches(batch, rows):
+            feats.append(np.asarray(backbone.features(b), dtype=np.float32))
+            bar.update(len(b))
+        bar.close()
+        return np.concatenate(feats, axis=0)
+
+    npy = root / FEATURES_DIR / str(backbone.id) / f"{split}.every{every}.npy"
+    return cached_features(npy, key, int(rows.size), compute), targets, rows
 
 
 @dataclass(frozen=True)

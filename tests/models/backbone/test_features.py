@@ -1,4 +1,6 @@
 import json
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -204,3 +206,31 @@ def test_interrupted_extraction_resumes_where_it_stopped(tmp_path, monkeypatch):
     fresh = FakeBackbone(id="zzz")
     extract_features(tmp_path, "train", fresh, batch=4, progress=False, loader=_loader(changed))
     assert fresh.calls == 5
+
+
+def test_cached_features_are_read_back_only_for_the_same_key_and_rows(tmp_path: Path) -> None:
+    from models.backbone.features import cached_features
+
+    calls: list[int] = []
+
+    def compute(n: int, value: float) -> Any:
+        def run() -> np.ndarray:
+            calls.append(n)
+            return np.full((n, 3), value, np.float32)
+
+        return run
+
+    npy = tmp_path / "features" / "bb" / "val.every2.npy"
+    key = {"version": 1, "split": "val", "every": 2}
+    first = cached_features(npy, key, 4, compute(4, 1.0))
+    assert first.shape == (4, 3) and calls == [4] and npy.is_file()
+    assert not list(npy.parent.glob("*.partial.npy"))
+    again = cached_features(npy, key, 4, compute(4, 2.0))
+    np.testing.assert_array_equal(again, first)  # read back, not computed
+    assert calls == [4]
+    other = cached_features(npy, {**key, "every": 3}, 4, compute(4, 3.0))
+    assert calls == [4, 4] and float(other[0, 0]) == 3.0  # another key: computed again
+    rows = cached_features(npy, {**key, "every": 3}, 5, compute(5, 4.0))
+    assert calls == [4, 4, 5] and rows.shape == (5, 3)  # the wrong row count: computed
+    npy.with_suffix(".json").write_text("{not json")
+    assert float(cached_features(npy, key, 4, compute(4, 5.0))[0, 0]) == 5.0
