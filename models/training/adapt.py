@@ -106,6 +106,16 @@ class AdaptResult:
 # ----------------------------------------------------------------------------- splits
 
 
+def _check_recordings(flag: str, wanted: Sequence[str], names: Sequence[str]) -> None:
+    """Every recording ``flag`` names is one of the dataset's ``names``."""
+    unknown = [n for n in wanted if n not in names]
+    if unknown:
+        raise UserError(
+            f"{flag} names {', '.join(unknown)}, not a recording of the dataset "
+            f"({', '.join(names)})"
+        )
+
+
 def split_recordings(names: Sequence[str], cfg: AdaptConfig) -> tuple[list[str], list[str]]:
     """(fitting, evaluation) recordings: the named ones for evaluation, or a seeded
     ``eval_fraction`` of them (at least one on each side); the others are fitted on (only
@@ -117,12 +127,7 @@ def split_recordings(names: Sequence[str], cfg: AdaptConfig) -> tuple[list[str],
             f"the dataset holds {len(names)}"
         )
     if cfg.eval_recordings:
-        unknown = [n for n in cfg.eval_recordings if n not in names]
-        if unknown:
-            raise UserError(
-                f"--eval names {', '.join(unknown)}, not a recording of the dataset "
-                f"({', '.join(names)})"
-            )
+        _check_recordings("--eval", cfg.eval_recordings, names)
         ev = [n for n in names if n in cfg.eval_recordings]
     else:
         k = min(len(names) - 1, max(1, round(cfg.eval_fraction * len(names))))
@@ -131,12 +136,7 @@ def split_recordings(names: Sequence[str], cfg: AdaptConfig) -> tuple[list[str],
         ev = [n for i, n in enumerate(names) if i in picked]
     fit = [n for n in names if n not in ev]
     if cfg.fit_recordings:
-        unknown = [n for n in cfg.fit_recordings if n not in names]
-        if unknown:
-            raise UserError(
-                f"--fit names {', '.join(unknown)}, not a recording of the dataset "
-                f"({', '.join(names)})"
-            )
+        _check_recordings("--fit", cfg.fit_recordings, names)
         both = [n for n in cfg.fit_recordings if n in ev]
         if both:
             raise UserError(f"{', '.join(both)} cannot be fitted on and evaluated on at once")
