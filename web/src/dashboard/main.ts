@@ -331,7 +331,13 @@ class Dashboard {
         );
         tr.dataset["code"] = p.code;
         tr.classList.toggle("selected", this.selected?.id === p.id);
-        tr.addEventListener("click", () => this.act("open participant", () => this.select(p.id)));
+        // Not through act(): a click while another action is finishing (Redo reloading the
+        // list) must not be dropped; select() itself keeps only the newest choice.
+        tr.addEventListener("click", () => {
+          this.select(p.id).catch((e: unknown) =>
+            this.say(`open participant: ${e instanceof Error ? e.message : String(e)}`, true),
+          );
+        });
         return tr;
       }),
     );
