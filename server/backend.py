@@ -53,9 +53,13 @@ class ConsoleBackend(Protocol):
 
     def health(self) -> Health: ...
 
-    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+    def control(
+        self, msg: AnyControl, *, source: str | None = "", at: float | None = None
+    ) -> ControlAck:
         """Forward one operator message to the loop; cheap, never blocks. ``source``
-        names the control connection it came from (``None``: every connection)."""
+        names the control connection it came from (``None``: every connection). ``at``:
+        when the web process received it (``time.monotonic()``; ``None``: now), so the
+        loop's deadman counts its timeout from there."""
         ...
 
 

@@ -258,7 +258,9 @@ class PlaybackBackend(Listeners):
     async def update_settings(self, update: SettingsUpdate) -> Settings:
         raise UserError(f"this is a replay of {self.label}: its settings are the recorded ones")
 
-    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+    def control(
+        self, msg: AnyControl, *, source: str | None = "", at: float | None = None
+    ) -> ControlAck:
         return ControlAck(
             type="ack",
             ok=False,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import time
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.concurrency import run_in_threadpool
@@ -59,6 +60,9 @@ async def _serve(ws: WebSocket, console: ConsoleBackend, user: Principal, auth: 
     try:
         while True:
             frame = await ws.receive()
+            # Stamped on receipt: the session check (a database read) and the parsing
+            # below must not move the deadman's timeout later than the message came.
+            received_at = time.monotonic()
             if frame["type"] == "websocket.disconnect":
                 break
             if not session.valid(force=True):  # every message: one indexed read
@@ -77,7 +81,7 @@ async def _serve(ws: WebSocket, console: ConsoleBackend, user: Principal, auth: 
                 except ValidationError as e:
                     ack = _refusal(_first_error(e))
                 else:
-                    ack = _forward(msg, console, user.username, auth, source)
+                    ack = _forward(msg, console, user.username, auth, source, received_at)
             await ws.send_text(ack.model_dump_json())
     except WebSocketDisconnect:
         pass
@@ -91,10 +95,16 @@ def _refusal(error: str, for_type: str | None = None) -> ControlAck:
 
 
 def _forward(
-    msg: AnyControl, console: ConsoleBackend, username: str, auth: Auth, source: str
+    msg: AnyControl,
+    console: ConsoleBackend,
+    username: str,
+    auth: Auth,
+    source: str,
+    received_at: float,
 ) -> ControlAck:
-    """Hand ``msg`` to the console when ``username`` holds the lease; never raises.
-    An emergency stop is taken from anyone who may control, lease or not."""
+    """Hand ``msg`` (received at ``received_at``, monotonic clock) to the console when
+    ``username`` holds the lease; never raises. An emergency stop is taken from anyone
+    who may control, lease or not."""
     if msg.type != "estop" and not auth.lease.holds(username):
         holder = auth.lease.state.holder or "nobody"
         return _refusal(
@@ -102,7 +112,7 @@ def _forward(
             msg.type,
         )
     try:
-        return console.control(msg, source=source)
+        return console.control(msg, source=source, at=received_at)
     except Exception as e:  # a fault must not drop the operator's socket
         log.exception("control message %s failed", msg.type)
         return _refusal(f"{msg.type} failed: {type(e).__name__}: {e}", msg.type)

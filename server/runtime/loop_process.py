@@ -723,7 +723,11 @@ class LoopProcess(Listeners):
             self.run = run
             return self._settings
 
-    def control(self, msg: AnyControl, *, source: str | None = "") -> ControlAck:
+    def control(
+        self, msg: AnyControl, *, source: str | None = "", at: float | None = None
+    ) -> ControlAck:
+        """``at``: when the message was received (monotonic clock, which the loop process
+        shares); the loop applies it with that stamp. ``None``: stamped now."""
         self.notify_control(msg, source)
         err: str | None = None
         if msg.type in ("estop", "rearm") and self._dead is None:
@@ -743,7 +747,8 @@ class LoopProcess(Listeners):
         if err is None:
             try:
                 with self._inputs_lock:
-                    self._inputs.send(("control", msg, source, time.monotonic()))
+                    stamp = time.monotonic() if at is None else at
+                    self._inputs.send(("control", msg, source, stamp))
             except (OSError, ValueError) as e:
                 err = f"the control loop is not reachable: {e}"
         released: list[Key] = []

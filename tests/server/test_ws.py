@@ -242,3 +242,44 @@ def test_the_next_ack_says_which_keys_the_server_released(serve) -> None:  # typ
             assert (await _send(ctl, {"type": "heartbeat"})).released == []  # said once
 
     asyncio.run(main())
+
+
+def test_a_control_message_is_stamped_when_received_not_after_the_session_check(
+    serve, monkeypatch
+) -> None:  # type: ignore[no-untyped-def]
+    """The deadman counts from the stamp: a slow per-message session check (a database
+    read) must not move it later. The stamp handed to the console precedes the check."""
+    from server.auth.deps import SessionCheck
+
+    s = serve(heartbeat_timeout_s=5.0)
+    checks: list[float] = []  # when each per-message check began
+    stamps: list[tuple[str, float | None]] = []
+    check = SessionCheck.valid
+
+    def slow_check(self: SessionCheck, *, force: bool = False) -> bool:
+        checks.append(time.monotonic())
+        time.sleep(0.02)  # a slow database read
+        return check(self, force=force)
+
+    forward = s.console.control
+
+    def recording(msg: Any, **kw: Any) -> ControlAck:
+        stamps.append((msg.type, kw.get("at")))
+        return forward(msg, **kw)
+
+    monkeypatch.setattr(SessionCheck, "valid", slow_check)
+    s.console.control = recording  # type: ignore[method-assign]
+
+    async def main() -> None:
+        async with connect(f"{s.ws}/ws/control", additional_headers=s.headers) as ctl:
+            assert (await _send(ctl, {"type": "keydown", "key": "left"})).ok
+            assert (await _send(ctl, {"type": "heartbeat"})).ok
+            assert (await _send(ctl, {"type": "keyup", "key": "left"})).ok
+
+    asyncio.run(main())
+    forwarded = [(kind, at) for kind, at in stamps if kind != "release_all"]
+    assert [kind for kind, _ in forwarded] == ["keydown", "heartbeat", "keyup"]
+    assert len(checks) == 3
+    for (kind, at), began in zip(forwarded, checks, strict=True):
+        assert at is not None, kind
+        assert at <= began, kind

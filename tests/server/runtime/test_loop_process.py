@@ -425,3 +425,29 @@ def test_an_emergency_stop_refuses_keys_and_reaches_with_a_reason(tmp_path: Any)
         assert lp.control(KeyDown(type="keydown", key="right"), source="x/1").ok
     finally:
         lp.stop()
+
+
+def test_control_forwards_the_receipt_stamp_it_is_given(tmp_path: Any) -> None:
+    """The loop process applies a message with the time the web process received it
+    (``at``), not the later time it was forwarded; without one it stamps it now."""
+    import time
+
+    from server.wire.protocol import Heartbeat, KeyDown
+
+    config = load_config(
+        None, {"devices": "sim", "viser": False, "port": 0, "checkpoints": tmp_path}
+    )
+    lp = LoopProcess(config, require_model=False)  # not started: read its input pipe
+    try:
+        received = time.monotonic() - 1.0
+        assert lp.control(KeyDown(type="keydown", key="left"), source="x/1", at=received).ok
+        kind, msg, source, at = lp._child_inputs.recv()
+        assert (kind, msg.type, source, at) == ("control", "keydown", "x/1", received)
+        before = time.monotonic()
+        assert lp.control(Heartbeat(type="heartbeat"), source="x/1").ok
+        after = time.monotonic()
+        *_, at = lp._child_inputs.recv()
+        assert before <= at <= after
+    finally:
+        for c in (lp._conn, lp._inputs, lp._child_conn, lp._child_inputs):
+            c.close()
