@@ -28,6 +28,7 @@ __all__ = [
     "BAYESIAN_MODELS",
     "HIGH_SR_FRACTION",
     "NPC_LIMIT",
+    "ROBUSTNESS_HEADING",
     "SCHEMA_VERSION",
     "Claim",
     "check_claims",
@@ -593,7 +594,7 @@ _FIGURE_CAPTIONS = {
     "corruption.",
 }
 
-#: The corruption table's columns: (summary key, header).
+#: The corruption table's columns over the severities run: (summary key, header).
 _ROBUSTNESS_COLUMNS = (
     ("accuracy", "acc"),
     ("ece", "ECE"),
@@ -601,38 +602,79 @@ _ROBUSTNESS_COLUMNS = (
     ("confident_error@0.5", "conf. err. θ 0.5"),
     ("confident_error@0.8", "conf. err. θ 0.8"),
     ("acting@0.5", "acting θ 0.5"),
+    ("gated", "gated"),
+)
+#: ... and over the harsh severities 4–5 beside them.
+_ROBUSTNESS_HARSH_COLUMNS = (
+    ("accuracy", "acc, sev. 4–5"),
+    ("confident_error@0.5", "conf. err. θ 0.5, sev. 4–5"),
+    ("acting@0.5", "acting θ 0.5, sev. 4–5"),
 )
 
+#: The corruption section's heading (the report opens with it beside Tables I–II).
+ROBUSTNESS_HEADING = "Corruption benchmark (Clean, UfBg)"
 
-def _table_robustness(metrics: Mapping[str, Any]) -> str:
+
+def _table_robustness(metrics: Mapping[str, Any], sd: Mapping[str, Any] | None = None) -> str:
     """The corruption benchmark: per model and corruption, the mean over the test sets and
-    the severities run (``none``: as rendered), and the harsh severities 4–5 beside it."""
+    the severities run (``none``: as rendered), and the harsh severities 4–5 beside it;
+    with ``sd`` (the seed summary) each number ± its standard deviation over the seeds."""
     block: Mapping[str, Any] = metrics.get("robustness") or {}
     models: Mapping[str, Any] = block.get("models") or {}
     if not models:
         return '<p class="note">No corruption benchmark in this run.</p>'
+    models_sd: Mapping[str, Any] = ((sd or {}).get("robustness") or {}).get("models") or {}
     sample = block.get("sample") or {}
     sev = ", ".join(map(str, block.get("severities") or []))
+
+    def count(x: Any) -> str:
+        v = _num(x)
+        return str(round(v)) if math.isfinite(v) else "—"
+
     frames = "; ".join(
-        f"{html.escape(str(k))}: {v.get('trials')} of {v.get('of_trials')} trials, "
-        f"{v.get('evident_frames')} evident frames"
+        f"{html.escape(str(k))}: {count(v.get('trials'))} of {count(v.get('of_trials'))} "
+        f"trials, {count(v.get('evident_frames'))} evident frames"
         for k, v in sample.items()
     )
     out = [
         f"<p class='note'>Evident frames; mean over the test sets and severities {sev} "
-        f"(harsh: 4–5 where run). Confident errors: wrong with p̂ ≥ θ; acting: right with "
-        f"p̂ ≥ θ (both shares of all frames). Sample — {frames}.</p>"
+        "(none: as rendered; sev. 4–5: the harsh severities, where run). Confident errors: "
+        "wrong with p̂ ≥ θ; acting: right with p̂ ≥ θ; both count only the frames within the "
+        "run's feature-density gate, and both are shares of all frames; gated: the share "
+        f"the gate holds back (0 without a gate). Sample — {frames}.</p>"
     ]
-    header = ["", *(h for _, h in _ROBUSTNESS_COLUMNS), "conf. err. θ 0.5, harsh"]
+    header = [
+        "",
+        *(h for _, h in _ROBUSTNESS_COLUMNS),
+        *(h for _, h in _ROBUSTNESS_HARSH_COLUMNS),
+    ]
+
+    def cell(row: Mapping[str, Any], row_sd: Mapping[str, Any], key: str) -> str:
+        text = _fmt(row.get(key), 3)
+        return _pm(text, row_sd.get(key), lambda v: _fmt(v, 3)) if sd else text
+
     for model, rows in models.items():
         table_rows = []
         for name, row in rows.items():
-            cells = [_fmt(row.get(k), 3) for k, _ in _ROBUSTNESS_COLUMNS]
-            harsh = (row.get("harsh") or {}).get("confident_error@0.5")
-            cells.append(_fmt(harsh, 3) if harsh is not None else "—")
+            row_sd = (models_sd.get(model) or {}).get(name) or {}
+            cells = [cell(row, row_sd, k) for k, _ in _ROBUSTNESS_COLUMNS]
+            harsh, harsh_sd = row.get("harsh") or {}, row_sd.get("harsh") or {}
+            cells += [cell(harsh, harsh_sd, k) for k, _ in _ROBUSTNESS_HARSH_COLUMNS]
             table_rows.append((f"{model} — {name}", cells, [""] * len(cells)))
         out.append(_table(header, table_rows))
     return "".join(out)
+
+
+def _robustness_section(
+    metrics: Mapping[str, Any],
+    sd: Mapping[str, Any] | None = None,
+    figure: bytes | None = None,
+) -> list[str]:
+    """The corruption benchmark's heading, table and (when given) its figure."""
+    out = [f"<h2>{html.escape(ROBUSTNESS_HEADING)}</h2>", _table_robustness(metrics, sd)]
+    if figure is not None:
+        out.append(_figure_html("robustness", figure))
+    return out
 
 
 def _figure_html(name: str, png: bytes) -> str:
@@ -735,8 +777,9 @@ def _tables_i_ii(
 def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None = None) -> str:
     """The whole report as one HTML string (figures given as PNG bytes by name).
 
-    Order: Tables I–II, the claims (one compact pass/fail table), data uncertainty per
-    artifact, the other tables, the figures, and last the run's settings and versions.
+    Order: Tables I–II and beside them the corruption benchmark (its table and figure),
+    the claims (one compact pass/fail table), data uncertainty per artifact, the other
+    tables, the other figures, and last the run's settings and versions.
     """
     run = metrics.get("run") or {}
     n_bins = run.get("n_bins", 10)
@@ -748,8 +791,9 @@ def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None 
             + "".join(f"<li>{html.escape(str(n))}</li>" for n in notes)
             + "</ul>"
         )
+    figures = dict(figures or {})
     out += _tables_i_ii(metrics, None, n_bins)
-    out += ["<h2>Corruption benchmark (Clean, UfBg)</h2>", _table_robustness(metrics)]
+    out += _robustness_section(metrics, figure=figures.pop("robustness", None))
     out += ["<h2>The paper's findings</h2>", _table_claims(_single_run_claims(metrics))]
     out += [
         "<h2>Uncertainty by artifact (Noisy set)</h2>",
@@ -772,7 +816,7 @@ def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None 
         _table_decision(metrics),
         "<h2>Figures</h2>",
     ]
-    for name, png in (figures or {}).items():
+    for name, png in figures.items():
         out.append(_figure_html(name, png))
     out.append("<h2>Run settings and versions</h2><pre>" + html.escape(_run_text(run)) + "</pre>")
     out.append("</body></html>")
@@ -780,7 +824,8 @@ def render_html(metrics: Mapping[str, Any], figures: Mapping[str, bytes] | None 
 
 
 def render_seed_summary(summary: Mapping[str, Any]) -> str:
-    """The report over several seeds: Tables I–II and the claims as mean ± sd."""
+    """The report over several seeds: Tables I–II, the corruption benchmark and the
+    claims as mean ± sd."""
     mean, sd = summary.get("mean") or {}, summary.get("sd") or {}
     seeds = summary.get("seeds") or []
     out = _head(f"Grasp Console — evaluation over {len(seeds)} seeds")
@@ -791,6 +836,7 @@ def render_seed_summary(summary: Mapping[str, Any]) -> str:
         "seeds in which it held on its own.</p>"
     )
     out += _tables_i_ii(mean, sd, (summary.get("run") or {}).get("n_bins", 10))
+    out += _robustness_section(mean, sd)
     out += ["<h2>The paper's findings</h2>", _table_claims(summary.get("claims") or [])]
     out += ["<h2>Uncertainty by artifact (Noisy set)</h2>", _table_artifacts(mean, sd)]
     out += [

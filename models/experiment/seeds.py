@@ -6,8 +6,9 @@ merges the per-seed ``metrics`` dicts here:
 
 * :func:`mean_and_sd` averages every number of the table blocks (accuracy, calibration,
   post-hoc calibrators, decision, per-group confidences, per-artifact uncertainties,
-  extra sensing, GrTj by progress and on all-motion frames) over the seeds, keeping the
-  tree's shape; the sample standard deviation (ddof = 1) goes into a tree of the same shape.
+  extra sensing, GrTj by progress and on all-motion frames, the corruption benchmark)
+  over the seeds, keeping the tree's shape; the sample standard deviation (ddof = 1) goes
+  into a tree of the same shape.
 * :func:`seed_claims` checks each of the paper's findings on the seed-mean numbers (the
   criteria of :func:`models.experiment.report.check_claims`, unchanged), counts in how many seeds it
   held on its own, and gives the deciding margin (:func:`models.experiment.report.claim_margins`,
@@ -50,7 +51,11 @@ AVERAGED_BLOCKS = (
     "extra_sensing",
     "accuracy_by_progress",
     "grtj_gesture",
+    "robustness",
 )
+#: What a block's table needs beside its numbers, kept from the seeds when they agree
+#: (the severities and θs the corruption benchmark ran).
+_DESCRIPTORS = {"robustness": ("frames", "severities", "thetas")}
 # Per-bin reliability tables and the full threshold sweeps are per run; not averaged.
 _SKIPPED_KEYS = frozenset({"reliability", "sweep", "binned", "curve", "bins"})
 
@@ -94,6 +99,11 @@ def mean_and_sd(per_seed: Sequence[Mapping[str, Any]]) -> tuple[dict[str, Any], 
             got = _merge(vals)
             if got is not None:
                 mean[block], sd[block] = got
+                blocks: list[Mapping[str, Any]] = [v for v in vals if isinstance(v, Mapping)]
+                for key in _DESCRIPTORS.get(block, ()):
+                    first = blocks[0].get(key)
+                    if first is not None and all(b.get(key) == first for b in blocks):
+                        mean[block][key] = first
     return mean, sd
 
 

@@ -132,6 +132,24 @@ def test_report_table_and_figure(tmp_path: Path) -> None:
     assert png.stat().st_size > 1000
 
 
+def test_the_report_opens_with_the_corruption_table_beside_tables_i_ii(tmp_path: Path) -> None:
+    from models.experiment.figures import plot_robustness
+    from models.experiment.report import ROBUSTNESS_HEADING, render_html
+    from tests.models.experiment.test_report import _passing_metrics
+
+    s = summarize(_doc())
+    png = plot_robustness(tmp_path / "robustness.png", s).read_bytes()
+    page = render_html({**_passing_metrics(), "robustness": s}, {"robustness": png})
+    heading = page.index(ROBUSTNESS_HEADING)
+    # right after Table II, before every later section; its figure goes with it
+    assert page.index("Table I —") < page.index("Table II —") < heading
+    assert heading < page.index('alt="robustness"') < page.index("The paper's findings")
+    assert page.index("The paper's findings") < page.index("<h2>Figures</h2>")
+    assert page.count('alt="robustness"') == 1
+    # the harsh severities' accuracy, confident errors and acting beside the means
+    assert "acc, sev. 4–5" in page and "acting θ 0.5, sev. 4–5" in page
+
+
 @pytest.mark.slow
 def test_grasp_robustness_on_a_tiny_dataset(tmp_path: Path) -> None:
     from grasp.cli import main

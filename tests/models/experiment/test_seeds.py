@@ -65,6 +65,29 @@ def test_summary_files(tmp_path) -> None:
     assert "±" in html and "seed-1/report.html" in html
 
 
+def test_the_seed_summary_opens_with_the_corruption_table_beside_tables_i_ii(tmp_path) -> None:
+    from models.experiment.report import ROBUSTNESS_HEADING
+    from models.experiment.robustness import summarize
+    from tests.models.experiment.test_robustness import _doc
+
+    per_seed = {}
+    for seed, shift in ((0, 0.0), (1, 0.16)):
+        doc = _doc()
+        doc["results"]["BMLP"]["Clean"]["jpeg"]["5"]["evident"]["accuracy"] += shift
+        per_seed[seed] = {**_seed(0.0), "robustness": summarize(doc)}
+    summary = summarize_seeds(tmp_path, per_seed)
+    rob = summary["mean"]["robustness"]
+    # jpeg accuracy over the sets and severities 4, 5: seed 0 (0.8 + 0.4 + 0.8 + 0.4) / 4 =
+    # 0.60, seed 1 (0.8 + 0.56 + 0.8 + 0.4) / 4 = 0.64; over the seeds 0.62 ± 0.028
+    assert rob["models"]["BMLP"]["jpeg"]["accuracy"] == pytest.approx(0.62)
+    assert rob["severities"] == [4, 5]
+    html = (tmp_path / "report.html").read_text()
+    heading = html.index(ROBUSTNESS_HEADING)
+    assert html.index("Table II —") < heading < html.index("findings")
+    assert "BMLP — jpeg" in html and "severities 4, 5" in html
+    assert "0.620 ± 0.028" in html
+
+
 @pytest.mark.parametrize("text", ["", "a", "0,-1", "1,1"])
 def test_bad_seed_lists(text: str) -> None:
     with pytest.raises(UserError, match="--seeds"):
