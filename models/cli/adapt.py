@@ -40,7 +40,14 @@ def _command(args: argparse.Namespace) -> str:
         parts += ["--eval", name]
     for name in args.fit or ():
         parts += ["--fit", name]
-    defaults = {"eval_fraction": 0.5, "heldout": 0.3, "epochs": 30, "patience": 5, "lr": 1e-3}
+    defaults = {
+        "eval_fraction": 0.5,
+        "heldout": 0.3,
+        "epochs": 30,
+        "patience": 5,
+        "lr": 1e-3,
+        "gate_keep": 0.95,
+    }
     for key, default in defaults.items():
         if getattr(args, key) != default and not (key == "eval_fraction" and args.eval):
             parts += [f"--{key.replace('_', '-')}", f"{getattr(args, key):g}"]
@@ -55,6 +62,7 @@ def _adapt(args: argparse.Namespace) -> int:
     from core.atomic import atomic_dir, prepare_output_dir
     from models.backbone.extractor import Backbone
     from models.inference.checkpoint import load_run, save_calibrator, save_run
+    from models.inference.density import save_density
     from models.inference.feature_set import load_feature_set
     from models.training.adapt import AdaptConfig, adapt, model_card
 
@@ -71,6 +79,7 @@ def _adapt(args: argparse.Namespace) -> int:
         eval_fraction=args.eval_fraction,
         eval_recordings=tuple(args.eval or ()),
         fit_recordings=tuple(args.fit or ()),
+        gate_keep=args.gate_keep,
         T=args.T,
         seed=args.seed,
     )
@@ -104,9 +113,15 @@ def _adapt(args: argparse.Namespace) -> int:
         "best_epoch": result.best_epoch,
         "history": result.history,
     }
+    if result.density is not None:
+        metrics["density"] = result.gate  # where grasp density reports its gate
+    else:
+        metrics["density_error"] = result.gate.get("error")
     with atomic_dir(out) as tmp:
         save_run(tmp, result.config, result.head, metrics=metrics)
         save_calibrator(tmp, result.calibrator, result.calibration)
+        if result.density is not None:
+            save_density(tmp, result.density)
         (tmp / "MODEL_CARD.md").write_text(
             model_card(result, base=Path(args.run), data=Path(args.data), command=command)
         )
@@ -122,9 +137,21 @@ def _adapt(args: argparse.Namespace) -> int:
         ("ECE", "ece"),
         ("confident errors (p̂ ≥ 0.5)", "confident_error_rate@0.5"),
         ("acting rate (p̂ ≥ 0.5)", "acting_rate@0.5"),
+        ("held back by the density gate", "gated"),
+        ("confident errors, with the gate", "confident_error_rate_gated@0.5"),
+        ("acting rate, with the gate", "acting_rate_gated@0.5"),
     ):
-        if key in b and key in a:
-            print(f"{label:<34}{b[key]:>8.3f}{a[key]:>8.3f}")
+        if key in a:
+            before = f"{b[key]:>8.3f}" if key in b else f"{'–':>8}"
+            print(f"{label:<34}{before}{a[key]:>8.3f}")
+    g = result.gate
+    if result.density is not None:
+        print(
+            f"density gate: threshold {g['threshold']:.3f}, fitted on {g['train_frames']} "
+            f"frames; blocks {g['heldout_blocked']} of {g['heldout_frames']} held-out frames"
+        )
+    else:
+        print(f"no density gate: {g.get('error')}")
     if args.json:
         print(json.dumps({"before": b, "after": a}, indent=2))
     return 0
@@ -142,8 +169,11 @@ def register(sub: Commands) -> None:
             "did not train on. The dataset comes from `grasp dataset from-recordings`; whole\n"
             "recordings are kept apart: --eval names the evaluation recordings (split names\n"
             "in its manifest.json), otherwise a seeded --eval-fraction of them is kept.\n"
-            "RUN gets config.json, head.pt, calibrator.pt, metrics.json and MODEL_CARD.md\n"
-            "(before/after accuracy, ECE and confident-error rate).\n\n"
+            "It also fits the feature-density gate (as grasp density does) on the frames it\n"
+            "fine-tuned on, placed on the held-out reaches, so autonomy does not act on\n"
+            "frames unlike them. RUN gets config.json, head.pt, calibrator.pt, density.npz,\n"
+            "metrics.json and MODEL_CARD.md (before/after accuracy, ECE and confident-error\n"
+            "rate, with and without the gate; the gate's threshold).\n\n"
             "examples:\n"
             "  grasp dataset from-recordings data/recordings/lab-*.mcap --out data/lab\n"
             "  grasp adapt --from data/lab --run models/checkpoints/bmlp --out runs/bmlp-lab\n"
@@ -182,6 +212,13 @@ def register(sub: Commands) -> None:
     p.add_argument("--epochs", type=positive_int, default=30, help="most fine-tuning epochs")
     p.add_argument("--patience", type=positive_int, default=5, help="early-stopping patience")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
+    p.add_argument(
+        "--gate-keep",
+        type=float,
+        default=0.95,
+        help="share of the evident held-out frames the adapted head gets right that the "
+        "density gate must let through",
+    )
     p.add_argument("--T", type=positive_int, default=None, help="MC samples (default: the run's)")
     add_seed(p, help="splits, fine-tuning and MC-mask seed")
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")

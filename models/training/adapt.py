@@ -12,11 +12,17 @@ recording), keeps whole recordings apart and:
    training losses of ``models.training.train`` (eq. 6 for the Bayesian heads);
 4. refits the calibration network on the held-out reaches, scored the way the
    recognizer runs (T MC-dropout samples);
-5. measures the run before and after on the evaluation recordings: accuracy, ECE of p̂
-   and the confident-error rate (wrong with p̂ ≥ θ, θ = 0.5 and 0.8).
+5. fits the feature-density gate on the features of the frames it was fine-tuned on,
+   with ``grasp density``'s fit (:func:`models.training.density_fit.fit_gate`: the
+   class-conditional Gaussian, its threshold placed so that ``gate_keep`` of the evident
+   held-out frames the adapted head gets right pass), so the console's autonomy gate is
+   on for the adapted run as for the shipped ones;
+6. measures the run before and after on the evaluation recordings: accuracy, ECE of p̂
+   and the confident-error rate (wrong with p̂ ≥ θ, θ = 0.5 and 0.8), on p̂ alone and
+   with the run's gate (``*_gated``: only the frames within the gate act).
 
-The result is a run folder like ``grasp train`` writes, plus its model card
-(``MODEL_CARD.md``).
+The result is a run folder like ``grasp train`` + ``grasp calibrate`` + ``grasp density``
+write, plus its model card (``MODEL_CARD.md``).
 """
 
 from __future__ import annotations
@@ -36,12 +42,14 @@ from tqdm import tqdm
 
 from core.errors import UserError
 from models.inference.checkpoint import Run, RunConfig
+from models.inference.density import FeatureDensity
 from models.inference.feature_set import FeatureSet
 from models.inference.heads import Head
 from models.inference.mc import torch_threads
 from models.inference.recognizer import BayesianRecognizer
 from models.metrics.classification import calibration_errors
 from models.metrics.reliability import acting_rate, confident_error_rate, error_auroc
+from models.training.density_fit import fit_gate
 from models.training.losses import aleatoric_loss, l2_penalty
 from models.training.train import score, train_epoch
 
@@ -64,6 +72,9 @@ class AdaptConfig:
     eval_recordings: tuple[str, ...] = ()
     fit_recordings: tuple[str, ...] = ()  # only these recordings are fitted on (default: the rest)
     calibrator_epochs: int = 200
+    #: share of the evident held-out frames the adapted head gets right that the density
+    #: gate lets through (``grasp density --keep``)
+    gate_keep: float = 0.95
     #: standardise the head's inputs with the new frames' mean and std (the camera's
     #: features sit elsewhere) before fine-tuning, instead of the original training set's
     restandardize: bool = False
@@ -78,6 +89,8 @@ class AdaptConfig:
             raise UserError(f"--eval-fraction must lie in (0, 1); got {self.eval_fraction}")
         if self.lr <= 0 or self.epochs < 1 or self.patience < 1:
             raise UserError("--lr must be positive, --epochs and --patience at least 1")
+        if not 0 < self.gate_keep <= 1:
+            raise UserError(f"--gate-keep must lie in (0, 1]; got {self.gate_keep}")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -101,6 +114,11 @@ class AdaptResult:
     best_epoch: int
     T: int
     history: list[dict[str, float]] = field(default_factory=list)
+    #: the adapted run's feature-density gate (None: none could be placed, see ``gate``)
+    density: FeatureDensity | None = None
+    #: how it was fitted and what it blocks (``grasp density``'s report, plus the
+    #: held-out frames it blocks), or ``{"error": why}`` without a gate
+    gate: dict[str, Any] = field(default_factory=dict)
 
 
 # ----------------------------------------------------------------------------- splits
@@ -301,7 +319,59 @@ def reliability(run: Run, fs: FeatureSet, *, T: int, seed: int, progress: bool) 
     for theta in THETAS:
         out[f"confident_error_rate@{theta:g}"] = confident_error_rate(correct, p, theta)
         out[f"acting_rate@{theta:g}"] = acting_rate(correct, p, theta)
+    if run.density is not None and ev.in_distribution is not None and len(fs):
+        # autonomy acts only within the gate: the rates of the frames on which it would act
+        passes = np.asarray(ev.in_distribution, dtype=bool)
+        out["gated"] = float(1.0 - passes.mean())
+        for theta in THETAS:
+            acts = (p >= theta) & passes
+            out[f"confident_error_rate_gated@{theta:g}"] = float(np.mean(~correct & acts))
+            out[f"acting_rate_gated@{theta:g}"] = float(np.mean(correct & acts))
     return out
+
+
+def adapted_gate(
+    train: FeatureSet,
+    held: FeatureSet,
+    predicted: np.ndarray,
+    num_classes: int,
+    *,
+    keep: float,
+) -> tuple[FeatureDensity | None, dict[str, Any]]:
+    """The density gate of an adapted run: :func:`fit_gate` (``grasp density``'s fit) on
+    the features of the frames the head was fine-tuned on, its threshold placed on the
+    held-out reaches (``predicted``: the adapted head's class for each frame of ``held``),
+    the stand-in for ``grasp density``'s validation split. Returns the density
+    and a report of it (``grasp density``'s, plus the held-out frames it blocks); no
+    density, and ``{"error": why}``, when no evident held-out frame is recognised
+    correctly."""
+    evident = np.ones(len(held), bool) if held.evident is None else np.asarray(held.evident)
+    right = np.asarray(predicted) == held.targets
+    try:
+        dens, report = fit_gate(
+            np.asarray(train.feats),
+            train.targets,
+            num_classes,
+            np.asarray(held.feats),
+            right,
+            evident,
+            keep=keep,
+        )
+    except UserError as e:
+        log.warning("no density gate for the adapted run: %s", e)
+        return None, {"error": str(e)}
+    _, passes = dens.gate(np.asarray(held.feats))
+    gate = {
+        **report.to_dict(),
+        "train_split": "the frames fine-tuned on",
+        "every": 1,
+        "norm_share": 0.0,
+        "val_split": "held-out reaches",
+        "shrinkage": dens.info.get("shrinkage"),
+        "heldout_frames": len(held),
+        "heldout_blocked": int((~passes).sum()),
+    }
+    return dens, gate
 
 
 def adapt(
@@ -358,7 +428,10 @@ def adapt(
         seed=cfg.seed,
         progress=progress,
     )
-    adapted = Run(dir=out_dir, config=run.config, head=head, calibrator=cal)
+    density, gate = adapted_gate(
+        train, held, hv.target, run.config.head.num_classes, keep=cfg.gate_keep
+    )
+    adapted = Run(dir=out_dir, config=run.config, head=head, calibrator=cal, density=density)
     after = reliability(adapted, eval_fs, T=T, seed=cfg.seed, progress=progress)
     config = RunConfig(
         head=run.config.head,
@@ -392,6 +465,8 @@ def adapt(
         best_epoch=best_epoch,
         T=T,
         history=history,
+        density=density,
+        gate=gate,
     )
 
 
@@ -402,6 +477,26 @@ def _f(x: Any, pct: bool = False) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "–"
     return f"{100 * x:.1f} %" if pct else f"{x:.3f}"
+
+
+def _gate_text(r: AdaptResult) -> str:
+    g = r.gate
+    if r.density is None:
+        return (
+            f"None: {g.get('error', 'not fitted')}. Autonomy is not gated on this run's features."
+        )
+    held, blocked = int(g["heldout_frames"]), int(g["heldout_blocked"])
+    return (
+        f"`density.npz`: the class-conditional Gaussian of `grasp density` (one shrunk "
+        f"covariance, shrinkage {_f(g.get('shrinkage'))}) on the backbone features of the "
+        f"{g['train_frames']} frames fine-tuned on. Threshold: feature distance ≤ "
+        f"{g['threshold']:.3f}, the smallest that lets {100 * g['keep']:.0f} % of the "
+        f"{g['val_frames']} evident held-out frames the adapted head gets right through "
+        f"(it lets {_f(g['val_pass_evident_right'], True)} through). It blocks {blocked} of "
+        f"the {held} held-out frames ({_f(blocked / held if held else None, True)}) and "
+        f"{_f(r.after.get('gated'), True)} of the evaluation frames. Autonomy does not act "
+        "on a frame beyond it (the console shows: density gate)."
+    )
 
 
 def model_card(r: AdaptResult, *, base: Path, data: Path, command: str) -> str:
@@ -416,6 +511,18 @@ def model_card(r: AdaptResult, *, base: Path, data: Path, command: str) -> str:
         ("confident errors: wrong with p̂ ≥ 0.8", "confident_error_rate@0.8", True),
         ("acting rate: right with p̂ ≥ 0.5", "acting_rate@0.5", True),
         ("AUROC of p̂ for errors", "error_auroc", False),
+        ("held back by the density gate", "gated", True),
+        (
+            "with the gate: wrong with p̂ ≥ 0.5, within the gate",
+            "confident_error_rate_gated@0.5",
+            True,
+        ),
+        (
+            "with the gate: wrong with p̂ ≥ 0.8, within the gate",
+            "confident_error_rate_gated@0.8",
+            True,
+        ),
+        ("with the gate: right with p̂ ≥ 0.5, within the gate", "acting_rate_gated@0.5", True),
     ]
     table = "\n".join(
         f"| {label} | {_f(b.get(k), pct)} | {_f(a.get(k), pct)} |" for label, k, pct in rows
@@ -440,7 +547,9 @@ Command: `{command}`
 
 ## Before and after, on the evaluation recordings
 T = {r.T} MC-dropout samples, seed {r.config.seed}. *Before*: `{base}` with its own
-calibrator; *after*: this run.
+calibrator and density gate (where it has one); *after*: this run. Confident errors and
+acting are shares of all the evaluation frames; *with the gate* counts only the frames
+within the run's feature-density gate, the frames on which the wrist may turn by itself.
 
 | measure | before | after |
 |---|---:|---:|
@@ -450,6 +559,9 @@ calibrator; *after*: this run.
 Best epoch {r.best_epoch} of {len(r.history) - 1} (epoch 0 = the run as it was); calibrator
 fitted on {cal["n_frames"]} held-out frames (accuracy {_f(cal["accuracy"])}, ECE of max p*
 {_f(cal["ece_raw"])} → {_f(cal["ece_calibrated"])} after calibration).
+
+## Density gate
+{_gate_text(r)}
 
 ## Limits
 It is adapted to the camera and scene of these recordings: measure it again before using
