@@ -5,6 +5,20 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 
 
+# Under pytest-xdist every worker gets its share of the cores for its thread pools
+# (PyTorch and MKL through OpenMP, ONNX Runtime through GRASP_BACKBONE_THREADS, Mesa's
+# llvmpipe renderer), set before any of them is imported; xdist names the worker count in
+# the worker's environment before it reads this file. Without it each of two workers on
+# two cores ran two threads per pool: a pool whose threads wait for each other on every
+# layer while the other worker holds a core made the experiment-scale tests 2–3× slower in
+# the full run than alone. A run without xdist keeps the defaults; an explicit setting in
+# the environment wins (the xdist controller sets none, so its workers inherit none).
+if "PYTEST_XDIST_WORKER" in os.environ:
+    _share = len(os.sched_getaffinity(0)) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS", "GRASP_BACKBONE_THREADS"):
+        os.environ.setdefault(_var, str(max(1, _share)))
+
+
 def pytest_collection_modifyitems(config, items):  # type: ignore[no-untyped-def]
     """Tests marked ``slow`` first (stable otherwise). Under ``pytest -n auto --dist
     loadfile`` the workers take files in this order, so the few minute-long files start at

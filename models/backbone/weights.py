@@ -25,6 +25,7 @@ searched for files already on disk.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import logging
@@ -122,9 +123,16 @@ class BackboneCheckpoint:
 
 def expected_shapes(num_classes: int = 1000, arch: str = ARCH) -> dict[str, tuple[int, ...]]:
     """Every state-dict key of the architecture with its shape."""
+    return dict(_expected_shapes(num_classes, arch))
+
+
+@functools.lru_cache(maxsize=16)
+def _expected_shapes(num_classes: int, arch: str) -> tuple[tuple[str, tuple[int, ...]], ...]:
+    # Building the network, even on the meta device, takes about 0.3 s; every checkpoint
+    # load asks for it (an experiment loads its backbone once per unit of work).
     with torch.device("meta"):
         net = get_arch(arch).build(num_classes)
-    return {k: tuple(v.shape) for k, v in net.state_dict().items()}
+    return tuple((k, tuple(v.shape)) for k, v in net.state_dict().items())
 
 
 def _list(keys: list[str]) -> str:
