@@ -5,6 +5,7 @@ process, health comes from it, and stopping ends the process."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 from collections.abc import Iterator
@@ -386,7 +387,11 @@ def test_a_loop_process_reaped_elsewhere_counts_as_stopped(
     assert not lp.running
     assert "collected elsewhere" in caplog.text and "SIGTERM" not in caplog.text
     reaped_elsewhere.clear()
-    real_waitpid(proc.pid, 0)  # no zombie left behind
+    # No zombie left behind: reap it, unless it is already gone (in a full test run an
+    # earlier test of this worker can leave SIGCHLD ignored, and the kernel then reaps
+    # every child by itself: waitpid says ECHILD).
+    with contextlib.suppress(ChildProcessError):
+        real_waitpid(proc.pid, 0)
 
 
 def test_an_emergency_stop_refuses_keys_and_reaches_with_a_reason(tmp_path: Any) -> None:
