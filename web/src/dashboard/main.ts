@@ -68,6 +68,7 @@ class Dashboard {
   private selected: ParticipantDetail | null = null;
   private running: SessionDetail | null = null;
   private busy = false;
+  private detailSeq = 0;
   /** Stop pressed with fewer than six marks: a second press within CONFIRM_MS stops. */
   private stopArmedUntil = 0;
   /** Session id whose redo was asked for once (a second click confirms). */
@@ -412,7 +413,15 @@ class Dashboard {
           actions.append(this.redoButton(s));
         }
         if (s.status !== "scheduled") {
-          actions.append(button(`detail-${s.id}`, "Detail", () => this.act("session detail", () => this.showDetail(s.id))));
+          // Not through act(): reading a session changes nothing, and a click made while
+          // another action finishes (Stop reloading the schedule) must not be dropped.
+          actions.append(
+            button(`detail-${s.id}`, "Detail", () => {
+              this.showDetail(s.id).catch((e: unknown) =>
+                this.say(`session detail: ${e instanceof Error ? e.message : String(e)}`, true),
+              );
+            }),
+          );
         }
         const tr = el(
           "tr",
@@ -535,7 +544,10 @@ class Dashboard {
   }
 
   private async showDetail(id: number): Promise<void> {
+    // Only the newest request is shown: an older answer that arrives later is dropped.
+    const seq = ++this.detailSeq;
     const s = await api.session(id);
+    if (seq !== this.detailSeq) return;
     const panel = byTestId("detail");
     panel.hidden = false;
     panel.dataset["sessionId"] = String(id);
