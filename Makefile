@@ -66,12 +66,24 @@ typecheck: venv
 	$(BIN)/mypy
 
 # The suite on every core: each test file runs whole on one worker (its module fixtures
-# are built once); tests that must not share a core with others live in one file.
+# are built once); tests that must not share a core with others live in one file. Each
+# worker's thread pools get its share of the cores (tests/conftest.py).
 PYTEST_JOBS ?= auto
+PYTEST := $(BIN)/pytest -n $(PYTEST_JOBS) --dist loadfile
 pytest: setup
-	$(BIN)/pytest -n $(PYTEST_JOBS) --dist loadfile
+	$(PYTEST)
 
-test: setup lint typecheck pytest
+# mypy (one core, about 40 s from a fresh clone) runs beside the suite, whose workers
+# spend part of their time waiting on browsers, servers and child processes; its report
+# follows the suite's, and either failing fails the target.
+test: setup lint
+	@types=$$(mktemp); $(BIN)/mypy >"$$types" 2>&1 & mypy=$$!; \
+	echo "$(PYTEST)   (mypy runs beside it)"; \
+	$(PYTEST); tests=$$?; wait $$mypy; typed=$$?; \
+	echo "$(BIN)/mypy"; cat "$$types"; rm -f "$$types"; \
+	if [ $$tests != 0 ]; then echo "make test: the test suite failed" >&2; fi; \
+	if [ $$typed != 0 ]; then echo "make test: mypy found errors" >&2; fi; \
+	[ $$tests = 0 ] && [ $$typed = 0 ]
 
 # The fuller tier: everything `make test` runs plus the tests marked `long` (experiment-scale
 # runs, such as the quick preset end to end); `make test` checks the same behaviour at a
