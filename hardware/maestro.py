@@ -123,9 +123,21 @@ def us_to_quarter(us: float) -> int:
 SerialFactory = Callable[..., Any]
 
 
+#: The shortest write timeout. pyserial counts a write as timed out once its timeout has
+#: passed since the call began, even when every byte was written (it looks at the clock
+#: after the write): with the 0.1 s read timeout as write timeout, a process that the
+#: operating system did not run for 0.1 s (a busy machine) turned a delivered command into
+#: "write failed" and closed the port. A command's few bytes go into the port's buffer at
+#: once; a write that really blocks for this long means a stuck port.
+MIN_WRITE_TIMEOUT_S = 1.0
+
+
 def _open_serial(port: str, baudrate: int, timeout_s: float) -> Any:
     return serial.serial_for_url(
-        port, baudrate=baudrate, timeout=timeout_s, write_timeout=timeout_s
+        port,
+        baudrate=baudrate,
+        timeout=timeout_s,
+        write_timeout=max(timeout_s, MIN_WRITE_TIMEOUT_S),
     )
 
 

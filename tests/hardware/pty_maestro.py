@@ -17,6 +17,12 @@ import threading
 import tty
 from pathlib import Path
 
+#: The answer timeout for a driver talking to this peer. The peer is a thread of the test
+#: process, which a busy machine may not run for a while; the driver's 0.1 s default is
+#: for a real controller, which answers within milliseconds whatever the host does. Tests
+#: of the timeout itself set their own.
+PEER_ANSWER_S = 2.0
+
 
 class PtyMaestro:
     def __init__(self, link: Path) -> None:

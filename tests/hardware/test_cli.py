@@ -4,7 +4,7 @@ from pathlib import Path
 import pytest
 
 from grasp.cli import build_parser, main
-from tests.hardware.pty_maestro import PtyMaestro
+from tests.hardware.pty_maestro import PEER_ANSWER_S, PtyMaestro
 
 
 @pytest.fixture
@@ -14,26 +14,31 @@ def peer(tmp_path: Path) -> Iterator[PtyMaestro]:
     p.unplug()
 
 
+def servo(peer: PtyMaestro, *args: str) -> int:
+    """``grasp servo ARGS`` on the peer's port, waiting as long for its answers."""
+    return main(["servo", *args, "--port", peer.port, "--timeout", str(PEER_ANSWER_S)])
+
+
 def test_servo_set_sends_bytes_and_reports_clamp(peer: PtyMaestro, capsys) -> None:  # type: ignore[no-untyped-def]
-    assert main(["servo", "set", "--port", peer.port, "--channel", "2", "--us", "1500"]) == 0
+    assert servo(peer, "set", "--channel", "2", "--us", "1500") == 0
     peer.wait_commands(1)
     assert bytes(peer.received[:4]) == bytes([0x84, 0x02, 0x70, 0x2E])
     assert "1500 us" in capsys.readouterr().out
-    assert main(["servo", "set", "--port", peer.port, "--channel", "2", "--us", "2600"]) == 0
+    assert servo(peer, "set", "--channel", "2", "--us", "2600") == 0
     assert "2000 us (clamped from 2600)" in capsys.readouterr().out
 
 
 def test_servo_get_prints_microseconds(peer: PtyMaestro, capsys) -> None:  # type: ignore[no-untyped-def]
     peer.targets[3] = 1234 * 4 + 1
-    assert main(["servo", "get", "--port", peer.port, "--channel", "3"]) == 0
+    assert servo(peer, "get", "--channel", "3") == 0
     assert capsys.readouterr().out.strip() == "1234.25"
 
 
 def test_servo_errors_names_bits(peer: PtyMaestro, capsys) -> None:  # type: ignore[no-untyped-def]
-    assert main(["servo", "errors", "--port", peer.port]) == 0
+    assert servo(peer, "errors") == 0
     assert "no errors" in capsys.readouterr().out
     peer.error_bits = 1 << 4
-    assert main(["servo", "errors", "--port", peer.port]) == 1
+    assert servo(peer, "errors") == 1
     assert "0x0010 serial_protocol_error" in capsys.readouterr().out
 
 
@@ -47,7 +52,7 @@ def test_missing_port_is_a_one_line_user_error(tmp_path: Path, capsys) -> None: 
 def test_bad_limits_and_channel_are_user_errors(peer: PtyMaestro, capsys) -> None:  # type: ignore[no-untyped-def]
     argv = ["servo", "set", "--port", peer.port, "--channel", "0", "--us", "1500"]
     assert main([*argv, "--min-us", "2100"]) == 2
-    assert main(["servo", "get", "--port", peer.port, "--channel", "40"]) == 2
+    assert servo(peer, "get", "--channel", "40") == 2
     assert capsys.readouterr().err.count("error:") == 2
 
 

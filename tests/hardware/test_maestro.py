@@ -17,7 +17,7 @@ from hardware.maestro import (
     set_speed_bytes,
     set_target_bytes,
 )
-from tests.hardware.pty_maestro import PtyMaestro
+from tests.hardware.pty_maestro import PEER_ANSWER_S, PtyMaestro
 
 
 @pytest.fixture
@@ -70,7 +70,7 @@ def test_decode_errors_names_bits() -> None:
 
 # -- driver against the pty peer -------------------------------------------------------------
 def test_driver_sends_exact_bytes_over_the_tty(peer: PtyMaestro) -> None:
-    with Maestro(peer.port, channels={2: ChannelConfig(channel=2)}) as m:
+    with Maestro(peer.port, timeout_s=PEER_ANSWER_S, channels={2: ChannelConfig(channel=2)}) as m:
         assert m.set_target_us(2, 1500) == 1500.0
         peer.wait_commands(1)
     assert bytes(peer.received) == bytes([0x84, 0x02, 0x70, 0x2E])
@@ -78,7 +78,7 @@ def test_driver_sends_exact_bytes_over_the_tty(peer: PtyMaestro) -> None:
 
 def test_driver_clamps_and_returns_what_it_sent(peer: PtyMaestro) -> None:
     ch = ChannelConfig(channel=1, min_us=1100, max_us=1900)
-    with Maestro(peer.port, channels={1: ch}) as m:
+    with Maestro(peer.port, timeout_s=PEER_ANSWER_S, channels={1: ch}) as m:
         assert m.set_target_us(1, 2500) == 1900.0
         assert m.set_target_us(1, 10) == 1100.0
         assert m.set_target_us(1, 1234.3) == 1234.25  # quarter-µs resolution
@@ -88,7 +88,7 @@ def test_driver_clamps_and_returns_what_it_sent(peer: PtyMaestro) -> None:
 
 def test_degrees_mapping_direction_and_clamp(peer: PtyMaestro) -> None:
     ch = ChannelConfig(channel=0, direction=-1, neutral_us=1500, us_per_deg=5.0)
-    with Maestro(peer.port, channels={0: ch}) as m:
+    with Maestro(peer.port, timeout_s=PEER_ANSWER_S, channels={0: ch}) as m:
         assert m.set_target_deg(0, 30) == pytest.approx(30)
         assert m.get_position_us(0) == 1350.0
         assert m.set_target_deg(0, -150) == pytest.approx(-100)  # max 2000 µs
@@ -97,19 +97,41 @@ def test_degrees_mapping_direction_and_clamp(peer: PtyMaestro) -> None:
 
 def test_get_errors_reads_and_clears(peer: PtyMaestro) -> None:
     peer.error_bits = (1 << 1) | (1 << 5)
-    with Maestro(peer.port) as m:
+    with Maestro(peer.port, timeout_s=PEER_ANSWER_S) as m:
         assert m.get_errors() == ("serial_overrun_error", "serial_timeout_error")
         assert m.get_errors() == ()
 
 
 def test_speed_acceleration_and_home(peer: PtyMaestro) -> None:
-    with Maestro(peer.port) as m:
+    with Maestro(peer.port, timeout_s=PEER_ANSWER_S) as m:
         m.set_speed(3, 140)
         m.set_acceleration(3, 300)  # clamped to 255
         m.set_target_us(3, 1800)
         m.go_home()
         assert m.get_position_us(3) == 1500.0
     assert peer.speeds[3] == 140 and peer.accels[3] == 255
+
+
+def test_a_write_survives_a_process_stall(
+    peer: PtyMaestro, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A busy machine stops the process for a moment: pyserial's clock then jumps between
+    the start of a write and its check, although the bytes went out. A stall of 0.5 s is
+    not a device fault (with the read timeout of 0.1 s as write timeout it was)."""
+    import serial.serialutil
+
+    real = serial.serialutil.Timeout.TIME
+    stall = [0.0]
+
+    def clock() -> float:
+        stall[0] += 0.25  # every reading of the clock is 0.25 s after the one before
+        return real() + stall[0]
+
+    with Maestro(peer.port, timeout_s=PEER_ANSWER_S) as m:
+        monkeypatch.setattr(serial.serialutil.Timeout, "TIME", staticmethod(clock))
+        assert m.set_target_us(2, 1600) == 1600.0
+        monkeypatch.setattr(serial.serialutil.Timeout, "TIME", staticmethod(real))
+    assert peer.wait_commands(1)[-1][:2] == (0x84, 2)
 
 
 def test_missing_port_is_a_clear_device_error(tmp_path: Path) -> None:
@@ -129,6 +151,7 @@ def test_silent_controller_times_out(peer: PtyMaestro) -> None:
 def test_bus_maps_command_to_channels_and_reports_errors(peer: PtyMaestro) -> None:
     cfg = MaestroConfig(
         port=peer.port,
+        timeout_s=PEER_ANSWER_S,
         wrist=ChannelConfig(channel=4, speed=60),
         gripper=ChannelConfig(channel=5),
         gripper_open_us=1200,
@@ -157,7 +180,7 @@ def test_bus_reports_a_serial_timeout_the_device_raised(
     the state after it says so, also when it was latched before connect() (a restarted
     loop finds it there), and once only: reading the register clears it."""
     peer.error_bits = 1 << 5  # raised while nobody was connected
-    with MaestroBus(MaestroConfig(port=peer.port)) as bus:
+    with MaestroBus(MaestroConfig(port=peer.port, timeout_s=PEER_ANSWER_S)) as bus:
         st = bus.apply(ServoCommand(wrist_deg=0.0, gripper_closed=False))
         assert not st.healthy and st.errors == ("serial_timeout_error",)
         assert "sent the servos to their home positions" in caplog.text
@@ -170,7 +193,7 @@ def test_bus_reports_a_serial_timeout_the_device_raised(
 
 
 def test_bus_unplug_raises_then_reconnects(peer: PtyMaestro) -> None:
-    bus = MaestroBus(MaestroConfig(port=peer.port))
+    bus = MaestroBus(MaestroConfig(port=peer.port, timeout_s=PEER_ANSWER_S))
     bus.connect()
     bus.apply(ServoCommand(0.0, False))
     peer.unplug()

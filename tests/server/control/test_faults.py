@@ -11,7 +11,7 @@ from hardware.config import ChannelConfig, MaestroConfig
 from hardware.maestro import MaestroBus
 from server.control.loop import ControlLoop, Tick
 from server.control.wrist import AutonomyState, InputEvent, WristConfig, WristControlUnit
-from tests.hardware.pty_maestro import PtyMaestro
+from tests.hardware.pty_maestro import PEER_ANSWER_S, PtyMaestro
 from tests.server.loop_fakes import FakeBus, FakeCamera, FakeClock, ScriptedRecognizer
 
 ANGLES = {0: -45.0, 1: 30.0, 2: 60.0, 3: 0.0}
@@ -126,7 +126,7 @@ def peer(tmp_path: Path) -> Iterator[PtyMaestro]:
 
 def test_maestro_unplugged_mid_run_then_plugged_back(peer: PtyMaestro) -> None:
     clock = FakeClock()
-    cfg = MaestroConfig(port=peer.port, wrist=ChannelConfig(channel=0))
+    cfg = MaestroConfig(port=peer.port, timeout_s=PEER_ANSWER_S, wrist=ChannelConfig(channel=0))
     bus = MaestroBus(cfg, clock=clock)
     rec = ScriptedRecognizer(2, 0.9)
     loop = ControlLoop(
@@ -155,7 +155,7 @@ def test_maestro_unplugged_mid_run_then_plugged_back(peer: PtyMaestro) -> None:
 
 def test_maestro_error_flags_are_surfaced_and_block_autonomy(peer: PtyMaestro) -> None:
     clock = FakeClock()
-    bus = MaestroBus(MaestroConfig(port=peer.port), clock=clock)
+    bus = MaestroBus(MaestroConfig(port=peer.port, timeout_s=PEER_ANSWER_S), clock=clock)
     rec = ScriptedRecognizer(2, 0.9)
     loop = ControlLoop(FakeCamera(clock), bus, rec, unit(), clock=clock)
     cycles(loop, clock, 2)

@@ -18,7 +18,7 @@ from server.control.devices import DevicesConfig, build_devices
 from server.control.loop import EXPIRY_MARGIN_S, SECTIONS, ControlLoop, Tick
 from server.control.wrist import AutonomyState, InputEvent, WristConfig, WristControlUnit
 from server.settings import load_config
-from tests.hardware.pty_maestro import PtyMaestro
+from tests.hardware.pty_maestro import PEER_ANSWER_S, PtyMaestro
 from tests.server.loop_fakes import FakeBus, FakeCamera, FakeClock, ScriptedRecognizer
 
 ANGLES = {0: -45.0, 1: 30.0, 2: 60.0, 3: 0.0}
@@ -216,7 +216,10 @@ def test_real_devices_drive_a_pty_maestro(tmp_path: Path) -> None:
     peer = PtyMaestro(tmp_path / "ttyMaestro")
     try:
         clock = FakeClock()
-        devs = build_devices(DevicesConfig(kind="real", maestro={"port": peer.port}), clock=clock)
+        devs = build_devices(
+            DevicesConfig(kind="real", maestro={"port": peer.port, "timeout_s": PEER_ANSWER_S}),
+            clock=clock,
+        )
         cam = FakeCamera(clock)  # no camera device here; the bus is the real driver
         unit = WristControlUnit(WristConfig(grasp_angles=devs.grasp_angles))
         loop = ControlLoop(cam, devs.bus, ScriptedRecognizer(1, 0.9), unit, clock=clock)
