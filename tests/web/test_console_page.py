@@ -7,7 +7,7 @@ when the page changes), never fixed sleeps.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,9 +37,7 @@ TIMEOUT_MS = 15_000
 
 
 class Served:
-    def __init__(
-        self, console: Console, url: str, viser: StubViser, token: str, auth: Auth
-    ) -> None:
+    def __init__(self, console: Console, url: str, viser: Any, token: str, auth: Auth) -> None:
         self.console = console
         self.auth = auth
         self.url = url
@@ -50,9 +48,16 @@ class Served:
 
 
 @contextlib.contextmanager
-def _served(web_dist: Path, db_dir: Path, port: int = 0, **config: Any) -> Iterator[Served]:
+def _served(
+    web_dist: Path,
+    db_dir: Path,
+    port: int = 0,
+    view: Callable[[Console], Any] | None = None,
+    **config: Any,
+) -> Iterator[Served]:
     """The real console app on stand-in devices, served by uvicorn on 127.0.0.1, with
-    the accounts of ``tests.server.auth.helpers`` in ``db_dir``; ``config`` overrides
+    the accounts of ``tests.server.auth.helpers`` in ``db_dir``; ``view``: the 3-D view
+    made for the console (a :class:`StubViser` page when omitted); ``config`` overrides
     console settings."""
     arm = DemoArm(reach_s=1.0)
     auth = make_auth(db_dir)
@@ -74,7 +79,7 @@ def _served(web_dist: Path, db_dir: Path, port: int = 0, **config: Any) -> Itera
         arm=arm,
         trajectory=lambda slot, rng: slot,
     )
-    viser = StubViser()
+    viser = StubViser() if view is None else view(console)
     console.add_view(viser)
     s = Served(console, "", viser, login_token(auth, "op"), auth)
     forward = console.control

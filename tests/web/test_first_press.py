@@ -1,11 +1,14 @@
 """The first arrow press after the page is ready reaches the server like later ones.
 
-The 3-D view's page runs on the console page's main thread (same origin, behind
-``/viser/``), and Viser starts with over a second of script after its frame has loaded,
-on a machine without GPU rendering: a key pressed then waited for it. The page opens its
-control socket (and says "control: open") only once the 3-D view has started. Here a
-stand-in view blocks the main thread after its load, as Viser's start-up does; the test
-checks the order of events in a real Chromium (no durations)."""
+Viser starts with over a second of script after its frame has loaded, on a machine
+without GPU rendering. Its frame is sandboxed and runs in a renderer process of its own,
+but on a 2-core machine its start-up still competes with the page for the CPU, and
+before the frame was sandboxed a key pressed then waited for it on the page's thread.
+The page opens its control socket (and says "control: open") only once the 3-D view
+says it has started: the script the proxy puts at the top of the view's page posts
+``started`` once the frame's own thread runs on time after its load. Here a stand-in
+view blocks its thread after its load, as Viser's start-up does; the test checks the
+order of events in a real Chromium (no durations)."""
 
 from __future__ import annotations
 
@@ -26,7 +29,7 @@ SLOW_START = (
     b"<!doctype html><title>3-D view</title><body>scene<script>"
     b"addEventListener('load', () => setTimeout(() => {"
     b"  const end = performance.now() + 1200; while (performance.now() < end) {}"
-    b"  parent.__order.push('view started');"
+    b"  parent.postMessage({ test: 'view started' }, '*');"
     b"}, 20));"
     b"</script></body>"
 )
@@ -34,6 +37,9 @@ SLOW_START = (
 #: Records, in the console page, when the control indicator first said "open".
 ORDER = """
 window.__order = [];
+addEventListener('message', (ev) => {
+  if (ev.data && ev.data.test) window.__order.push(ev.data.test);
+});
 new MutationObserver(() => {
   const el = document.querySelector('[data-testid=conn-control]');
   if (el && el.dataset.state === 'open' && !window.__order.includes('control open')) {

@@ -48,9 +48,22 @@ function showConn(id: string): (s: ConnState) => void {
   return (s) => setData(el, "state", s);
 }
 
+/** The longest the page waits after the 3-D view's load for it to say it has started. */
+const START_CAP_MS = 8000;
+/** A 3-D view whose socket closed and stays closed is loaded again after this, doubling
+ *  up to RELOAD_MAX_MS while it stays away. */
+const RELOAD_FIRST_MS = 2000;
+const RELOAD_MAX_MS = 30_000;
+
 /** The embedded 3-D view and its camera presets. A preset reloads the iframe with
  *  Viser's initialCameraPosition / initialCameraLookAt URL parameters, so it moves this
- *  viewer's camera only; the first preset is the server's default view. */
+ *  viewer's camera only; the first preset is the server's default view.
+ *
+ *  The frame is sandboxed (`sandbox="allow-scripts"`, an opaque origin): Chromium runs
+ *  it in its own renderer process, so Viser's software-GL frames do not run on this
+ *  page's main thread and delay its key events and telemetry. This page cannot reach
+ *  into it; the script the server puts at the top of Viser's page posts what the page
+ *  needs: `started`, `connected`, `closed` (server/view3d/frame_script.py). */
 class ViserFrame {
   private readonly frame = byTestId<HTMLIFrameElement>("viser-frame");
   private readonly missing = byTestId("viser-missing");
@@ -58,36 +71,49 @@ class ViserFrame {
   private base: URL | null = null;
   private presets: ViewPreset[] = [];
   private current = 0;
+  private reloadTimer: number | null = null;
+  private reloadDelayMs = RELOAD_FIRST_MS;
   private markStarted: () => void = () => {};
-  /** Resolves once the first 3-D view has started (see {@link ViserFrame.settle}), or at
-   *  once when the server has none. */
+  /** Resolves once the first 3-D view has started (its frame says so, or START_CAP_MS
+   *  after its load), or at once when the server has none. */
   readonly started: Promise<void> = new Promise((resolve) => {
     this.markStarted = resolve;
   });
 
-  /** Viser runs in this page's process and thread (the frame is same-origin, behind
-   *  /viser/): its start-up after the frame's load event is over a second of script on a
-   *  machine without GPU rendering, during which a key press waits. The view counts as
-   *  started when, after that load, this thread has kept a 100 ms timer on time for
-   *  QUIET_MS; at most START_CAP_MS after the load. */
-  private settle(): void {
-    const QUIET_MS = 400;
-    const START_CAP_MS = 8000;
-    const loadedAt = performance.now();
-    let last = loadedAt;
-    let quietSince = loadedAt;
-    const tick = (): void => {
-      const now = performance.now();
-      if (now - last > 150) quietSince = now; // this thread was busy: start again
-      last = now;
-      if (now - quietSince >= QUIET_MS || now - loadedAt >= START_CAP_MS) {
-        this.frame.dataset["started"] = "true";
-        this.markStarted();
-        return;
-      }
-      window.setTimeout(tick, 100);
-    };
-    window.setTimeout(tick, 100);
+  constructor() {
+    window.addEventListener("message", (ev) => {
+      if (ev.source === null || ev.source !== this.frame.contentWindow) return;
+      const state: unknown = (ev.data as { graspView?: unknown } | null)?.graspView;
+      if (state === "started") this.setStarted();
+      else if (state === "connected") this.connected();
+      else if (state === "closed") this.closed();
+    });
+  }
+
+  private setStarted(): void {
+    if (this.frame.dataset["started"] === "true") return;
+    this.frame.dataset["started"] = "true";
+    this.markStarted();
+  }
+
+  private connected(): void {
+    this.frame.dataset["socket"] = "open";
+    this.reloadDelayMs = RELOAD_FIRST_MS;
+    if (this.reloadTimer !== null) window.clearTimeout(this.reloadTimer);
+    this.reloadTimer = null;
+  }
+
+  /** Viser's socket closed. Its client retries only while its frame has the focus, and
+   *  its ticket admits one socket: unless it is back soon, load the frame again (a new
+   *  ticket), backing off while the view stays away. */
+  private closed(): void {
+    this.frame.dataset["socket"] = "closed";
+    if (this.reloadTimer !== null) return;
+    this.reloadTimer = window.setTimeout(() => {
+      this.reloadTimer = null;
+      this.reloadDelayMs = Math.min(this.reloadDelayMs * 2, RELOAD_MAX_MS);
+      this.load(true);
+    }, this.reloadDelayMs);
   }
 
   show(url: string | null, presets: ViewPreset[]): void {
@@ -127,7 +153,9 @@ class ViserFrame {
     this.missing.hidden = true;
   }
 
-  private load(): void {
+  /** Point the frame at the view (with the current preset); `again`: even when it
+   *  shows that address already. Each load is a fresh ticket (server/view3d/tickets.py). */
+  private load(again = false): void {
     if (this.base === null) return;
     const u = new URL(this.base.toString());
     const pr = this.presets[this.current];
@@ -135,11 +163,16 @@ class ViserFrame {
       u.searchParams.set("initialCameraPosition", pr.position.join(","));
       u.searchParams.set("initialCameraLookAt", pr.look_at.join(","));
     }
-    if (this.frame.src !== u.toString()) {
+    const src = u.toString();
+    if (again || this.frame.src !== src) {
       if (this.frame.dataset["started"] !== "true") {
-        this.frame.addEventListener("load", () => this.settle(), { once: true });
+        this.frame.addEventListener(
+          "load",
+          () => window.setTimeout(() => this.setStarted(), START_CAP_MS),
+          { once: true },
+        );
       }
-      this.frame.src = u.toString();
+      this.frame.src = src;
     }
     this.presetsEl.querySelectorAll("button").forEach((b, i) => b.classList.toggle("on", i === this.current));
   }
@@ -468,8 +501,8 @@ function main(me: Me | null): void {
   }
   telemetry.start();
   // The control socket opens (and the page says "control: open") once the 3-D view has
-  // started, so that an operator's first key press does not wait behind its start-up on
-  // this thread; at most CONTROL_WAIT_MS after the page started, e.g. without telemetry.
+  // started, so that an operator's first key press does not compete with its start-up
+  // for the CPU; at most CONTROL_WAIT_MS after the page started, e.g. without telemetry.
   const CONTROL_WAIT_MS = 10_000;
   if (mayControl) {
     let controlStarted = false;
