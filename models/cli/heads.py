@@ -307,12 +307,26 @@ def _predict(args: argparse.Namespace) -> int:
         raise UserError(
             f"run {args.run} was trained with --extra velocity; pass --velocity VX,VY,VZ"
         )
+    frames = args.frames
+    if frames is None:
+        frames = HELD_VIEW_FRAMES if config.head.recurrent else 1
     backbone = _load_backbone(args.backbone, config.input_size)
     rec = load_recognizer(args.run, backbone=backbone, T=args.T or config.T, seed=args.seed)
     rec.reset()
-    est = rec.step(Frame(rgb=rgb, t=0.0, source=str(args.image), meta=meta))
-    print(json.dumps(est.to_dict(), indent=2))
+    for k in range(frames):  # the camera held on the view: the estimate after the last
+        est = rec.step(Frame(rgb=rgb, t=k / HELD_VIEW_FPS, source=str(args.image), meta=meta))
+    print(json.dumps({**est.to_dict(), "frames": frames}, indent=2))
     return 0
+
+
+#: ``grasp predict`` on a recurrent head (BGRU, GRU): the image is a view the camera has
+#: held for this many frames at HELD_VIEW_FPS, and the estimate is the one after the last.
+#: One frame is the first frame of a reach, where a recurrent head has learnt that the
+#: view says little: the shipped BGRU gave a median σ² of 0.20 on one-frame reaches of 11
+#: evident Clean views, 0.081 after 10 frames (0.080 after 30), against 0.45 on the first
+#: frame and 0.069 on the evident frames of real GrTj reaches (docs/recognition.md).
+HELD_VIEW_FRAMES = 10
+HELD_VIEW_FPS = 30.0
 
 
 def _velocity_arg(v: str) -> str:
@@ -330,12 +344,15 @@ def _register_predict(sub: Any) -> None:
         formatter_class=HelpFormatter,
         help="print the Estimate of one image (JSON)",
         description=(
-            "Run a trained run on one image (a reach of one frame) and print the Estimate:\n"
+            "Run a trained run on one image and print the Estimate:\n"
             "p*, target, entropy, mutual information, data uncertainty, calibrated\n"
             "probability and per-stage latency. Images of any size are resized to the\n"
-            "backbone's input size.\n\n"
+            "backbone's input size. A recurrent head (BGRU, GRU) sees the image as a view\n"
+            "the camera held for --frames frames (a one-frame reach is the start of a\n"
+            "reach, where it has learnt to be unsure).\n\n"
             "examples:\n"
             "  grasp predict --run runs/bmlp --image view.png\n"
+            "  grasp predict --run models/checkpoints/bgru --image view.png --frames 1\n"
             "  grasp predict --run runs/bmlp-vel --image view.png --velocity 0.1,0,-0.05\n"
         ),
     )
@@ -345,6 +362,13 @@ def _register_predict(sub: Any) -> None:
     add_seed(p, help="MC-mask seed")
     p.add_argument("--velocity", type=_velocity_arg, default=None, help="VX,VY,VZ (m/s)")
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
+    p.add_argument(
+        "--frames",
+        type=positive_int,
+        default=None,
+        help=f"the camera holds the view for N frames, the estimate is the last one's "
+        f"(default: {HELD_VIEW_FRAMES} for a recurrent head, 1 otherwise; 1: a one-frame reach)",
+    )
     p.set_defaults(func=_predict)
 
 

@@ -264,3 +264,48 @@ def test_cli_help_has_examples(cmd: str, capsys) -> None:
         main([cmd, "--help"])
     assert e.value.code == 0
     assert "examples:" in capsys.readouterr().out
+
+
+def test_predict_holds_the_view_for_a_recurrent_head(tmp_path, monkeypatch, capsys) -> None:
+    """A recurrent head sees the image as a view held for HELD_VIEW_FRAMES frames (its
+    estimate after the last), a frame-wise head as one frame; --frames 1 is a one-frame
+    reach. Checked against the recognizer stepped by hand with the same seed."""
+    import json
+
+    from PIL import Image
+
+    import models.cli.heads as mcli
+    from core.frame import Frame
+    from grasp.cli import main
+    from models.inference.recognizer import load_recognizer
+    from tests.models.inference.test_recognizer import FakeBackbone, make_run
+
+    bb = FakeBackbone()
+    monkeypatch.setattr(mcli, "_load_backbone", lambda path, size=None: bb)
+    rgb = np.random.default_rng(0).integers(0, 256, size=(32, 32, 3), dtype=np.uint8)
+    img = tmp_path / "view.png"
+    Image.fromarray(rgb).save(img)
+
+    def by_hand(run, n: int) -> list[float]:
+        rec = load_recognizer(run, backbone=bb, T=5, seed=0)
+        rec.reset()
+        for k in range(n):
+            est = rec.step(Frame(rgb=rgb, t=k / mcli.HELD_VIEW_FPS, source="x", meta={}))
+        return [float(p) for p in est.to_dict()["probs"]]
+
+    def predict(run, *extra: str) -> dict:
+        capsys.readouterr()
+        argv = ["predict", "--run", str(run), "--image", str(img), "--T", "5", "--seed", "0"]
+        assert main([*argv, *extra]) == 0
+        return json.loads(capsys.readouterr().out)
+
+    gru = make_run(tmp_path / "bgru", "bgru")
+    held = predict(gru)
+    assert held["frames"] == mcli.HELD_VIEW_FRAMES > 1
+    assert held["probs"] == pytest.approx(by_hand(gru, mcli.HELD_VIEW_FRAMES), rel=1e-5)
+    one = predict(gru, "--frames", "1")
+    assert one["frames"] == 1
+    assert one["probs"] == pytest.approx(by_hand(gru, 1), rel=1e-5)
+    assert one["probs"] != pytest.approx(held["probs"], rel=1e-3)  # the state matters
+    mlp = make_run(tmp_path / "bmlp", "bmlp")
+    assert predict(mlp)["frames"] == 1
