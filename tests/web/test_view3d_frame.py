@@ -19,6 +19,9 @@ from server.view3d.viser_view import ViserView
 from tests.server.auth.helpers import browser_login
 from tests.web.test_console_page import TIMEOUT_MS, _served, tid
 
+#: How long a view that lost its socket may take to be loaded and connected again.
+RECONNECT_MS = 3 * TIMEOUT_MS
+
 pytestmark = pytest.mark.e2e
 
 
@@ -101,6 +104,9 @@ def test_a_closed_view_socket_gets_a_fresh_ticket(
         # The view drops its connections (as it does when it restarts).
         s.viser.server._websock_server.disconnect_all_clients()
         expect(frame_el).to_have_attribute("data-socket", "closed", timeout=TIMEOUT_MS)
-        expect(frame_el).to_have_attribute("data-socket", "open", timeout=TIMEOUT_MS)
+        # A bound, not a latency: the page waits 2 s, then the frame loads and Viser's
+        # client starts again (over a second of script on software GL, far more on a busy
+        # machine: a full test run on 2 cores once took longer than TIMEOUT_MS).
+        expect(frame_el).to_have_attribute("data-socket", "open", timeout=RECONNECT_MS)
         assert _view_frame(page).url != first  # loaded again, with a new ticket
-        assert connected.wait(TIMEOUT_MS / 1000)
+        assert connected.wait(RECONNECT_MS / 1000)
