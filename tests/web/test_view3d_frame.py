@@ -9,6 +9,7 @@ runs and what it reached, not of durations."""
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -101,9 +102,19 @@ def test_a_closed_view_socket_gets_a_fresh_ticket(
         assert connected.wait(TIMEOUT_MS / 1000)
         connected.clear()
         first = _view_frame(page).url
-        # The view drops its connections (as it does when it restarts).
-        s.viser.server._websock_server.disconnect_all_clients()
-        expect(frame_el).to_have_attribute("data-socket", "closed", timeout=TIMEOUT_MS)
+        # The view drops its connections (as it does when it restarts). Viser tells of a
+        # client before it lists the connection that disconnect_all_clients() closes; on
+        # a busy machine the first call can come before that, so it is repeated until the
+        # frame says its socket closed.
+        deadline = time.monotonic() + RECONNECT_MS / 1000
+        while True:
+            s.viser.server._websock_server.disconnect_all_clients()
+            try:
+                expect(frame_el).to_have_attribute("data-socket", "closed", timeout=1000)
+                break
+            except AssertionError:
+                if time.monotonic() > deadline:
+                    raise
         # A bound, not a latency: the page waits 2 s, then the frame loads and Viser's
         # client starts again (over a second of script on software GL, far more on a busy
         # machine: a full test run on 2 cores once took longer than TIMEOUT_MS).
