@@ -8,8 +8,10 @@ runs and what it reached, not of durations."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +39,27 @@ def _on_connect(view: ViserView) -> threading.Event:
     return connected
 
 
+@contextlib.contextmanager
+def _console_with_view(
+    web_dist: Path, tmp_path: Path, page: Any, monkeypatch: pytest.MonkeyPatch
+) -> Iterator[tuple[Any, threading.Event, Any]]:
+    """The console with a real Viser behind its proxy, open in ``page`` once the view's
+    client has connected its WebSocket from the sandboxed frame (the frame says so, and
+    viser has the client): (served console, the connect event, the frame element)."""
+    from playwright.sync_api import expect
+    from viser import _client_autobuild
+
+    monkeypatch.setattr(_client_autobuild, "ensure_client_is_built", lambda: None)
+    with _served(web_dist, tmp_path, view=_real_view) as s:
+        connected = _on_connect(s.viser)
+        browser_login(page, s.url, s.token)
+        page.goto(s.url + "/")
+        frame_el = tid(page, "viser-frame")
+        expect(frame_el).to_have_attribute("data-socket", "open", timeout=TIMEOUT_MS)
+        assert connected.wait(TIMEOUT_MS / 1000)
+        yield s, connected, frame_el
+
+
 def _view_frame(page: Any) -> Any:
     frames = [f for f in page.frames if "/viser/t/" in f.url]
     assert len(frames) == 1, [f.url for f in page.frames]
@@ -47,19 +70,10 @@ def test_the_3d_view_runs_in_its_own_process_and_shows_the_scene(
     web_dist: Path, tmp_path: Path, page: Any, artifacts: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     from playwright.sync_api import expect
-    from viser import _client_autobuild
 
-    monkeypatch.setattr(_client_autobuild, "ensure_client_is_built", lambda: None)
-    with _served(web_dist, tmp_path, view=_real_view) as s:
-        connected = _on_connect(s.viser)
-        browser_login(page, s.url, s.token)
-        page.goto(s.url + "/")
-        frame_el = tid(page, "viser-frame")
-        # Viser's client connected its WebSocket from the sandboxed frame (the frame
-        # says so, and viser has the client) and drew its canvas.
-        expect(frame_el).to_have_attribute("data-socket", "open", timeout=TIMEOUT_MS)
+    with _console_with_view(web_dist, tmp_path, page, monkeypatch) as (s, _, frame_el):
+        # Viser's client connected (above), started and drew its canvas.
         expect(frame_el).to_have_attribute("data-started", "true", timeout=TIMEOUT_MS)
-        assert connected.wait(TIMEOUT_MS / 1000)
         canvas = page.frame_locator("[data-testid=viser-frame]").locator("canvas").first
         expect(canvas).to_be_visible(timeout=TIMEOUT_MS)
         assert s.viser.updates > 0  # the view is sending the arm's state to it
@@ -90,16 +104,8 @@ def test_a_closed_view_socket_gets_a_fresh_ticket(
     one socket: when the view's socket closes, the page loads the frame again with a
     new ticket and the view connects again."""
     from playwright.sync_api import expect
-    from viser import _client_autobuild
 
-    monkeypatch.setattr(_client_autobuild, "ensure_client_is_built", lambda: None)
-    with _served(web_dist, tmp_path, view=_real_view) as s:
-        connected = _on_connect(s.viser)
-        browser_login(page, s.url, s.token)
-        page.goto(s.url + "/")
-        frame_el = tid(page, "viser-frame")
-        expect(frame_el).to_have_attribute("data-socket", "open", timeout=TIMEOUT_MS)
-        assert connected.wait(TIMEOUT_MS / 1000)
+    with _console_with_view(web_dist, tmp_path, page, monkeypatch) as (s, connected, frame_el):
         connected.clear()
         first = _view_frame(page).url
         # The view drops its connections (as it does when it restarts). Viser tells of a
