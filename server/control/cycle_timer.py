@@ -14,7 +14,8 @@ class CycleTimer:
     ``begin()`` starts a cycle, ``with timer.section("read"): ...`` times a section,
     ``end()`` closes the cycle and returns the section times in milliseconds (plus
     ``"total"``). A cycle whose total exceeds ``period_s`` counts as an overrun.
-    Statistics cover the last ``window`` cycles.
+    Statistics cover the last ``window`` cycles. The cycle methods run on the loop's
+    thread; ``stats()`` may run on any other (it reads a copy of the history).
     """
 
     def __init__(
@@ -63,14 +64,17 @@ class CycleTimer:
 
     def stats(self) -> dict[str, dict[str, float]]:
         """Per section over the window: mean, max and p95 in ms."""
+        # list() of a deque is one C call under the GIL: a copy the loop thread cannot
+        # change while the statistics below iterate over it.
+        history = list(self._history)
         names: list[str] = []
-        for h in self._history:
+        for h in history:
             for n in h:
                 if n not in names:
                     names.append(n)
         out: dict[str, dict[str, float]] = {}
         for n in names:
-            vals = sorted(h[n] for h in self._history if n in h)
+            vals = sorted(h[n] for h in history if n in h)
             p95 = vals[min(len(vals) - 1, int(0.95 * len(vals)))]
             out[n] = {"mean": sum(vals) / len(vals), "max": vals[-1], "p95": p95}
         return out

@@ -273,8 +273,8 @@ class ControlLoop:
                     if self._arm.errors:
                         faults.append("servo bus: errors " + ", ".join(self._arm.errors))
 
-        timings, _ = timer.end()
-        with self._lock:
+        with self._lock:  # stats() reads the timer's history from another thread
+            timings, _ = timer.end()
             self._faults_total += len(faults)
             tick = Tick(
                 index=self._index,

@@ -166,6 +166,40 @@ def test_cycle_timer_sections_and_stats() -> None:
         timer.end()
 
 
+
+def test_cycle_timer_stats_while_the_loop_thread_ends_cycles() -> None:
+    """/api/health reads the statistics on a web thread while the loop thread ends cycles
+    into the full history (each append drops the oldest). Reading must never see the
+    history change under it: that was a 500 from /api/health ("deque mutated during
+    iteration"). A tiny switch interval makes the threads interleave often."""
+    import sys
+
+    old = sys.getswitchinterval()
+    timer = CycleTimer(1.0, window=300)
+    for _ in range(300):
+        timer.begin()
+        timer.end()
+    stop = threading.Event()
+
+    def cycles() -> None:
+        while not stop.is_set():
+            timer.begin()
+            with timer.section("read"):
+                pass
+            timer.end()
+
+    t = threading.Thread(target=cycles, daemon=True)
+    sys.setswitchinterval(1e-6)
+    try:
+        t.start()
+        for _ in range(300):
+            assert timer.stats()["total"]["max"] >= 0.0
+    finally:
+        stop.set()
+        t.join(timeout=10)
+        sys.setswitchinterval(old)
+    assert not t.is_alive()
+
 # -- devices from config ----------------------------------------------------------------------
 def test_devices_from_config_real_and_sim(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("GRASP_DEVICES__MAESTRO__PORT", str(tmp_path / "ttyFromEnv"))
