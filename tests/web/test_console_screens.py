@@ -250,9 +250,15 @@ def test_the_3d_view_is_in_view_without_scrolling(
     for t in ("viser-box", "view-preset-0", "view-preset-3"):
         ok, box = in_view(page, t)
         assert ok, f"{t} off screen at {size}: {box}"
-    box = tid(page, "viser-box").bounding_box()
+    # Both boxes in one script: a status line above that changes height between two
+    # separate reads moves both, and the test compares them with each other.
+    box, frame = page.evaluate(
+        """['viser-box', 'viser-frame'].map((t) => {
+            const r = document.querySelector(`[data-testid=${t}]`).getBoundingClientRect();
+            return {x: r.x, y: r.y, width: r.width, height: r.height};
+        })"""
+    )
     assert box["height"] >= 200 and box["width"] >= 300, box  # a view, not a thumbnail
-    frame = tid(page, "viser-frame").bounding_box()
     assert frame["y"] == box["y"] and frame["height"] >= box["height"] + 90, (frame, box)
     assert (
         page.evaluate(
