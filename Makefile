@@ -75,11 +75,12 @@ pytest: setup
 
 # mypy (one core, about 40 s from a fresh clone) runs beside the suite, whose workers
 # spend part of their time waiting on browsers, servers and child processes; its report
-# follows the suite's, and either failing fails the target.
+# follows the suite's, and either failing fails the target. The 15 slowest tests are
+# listed, so a slow machine's log says where its time went.
 test: setup lint
 	@types=$$(mktemp); $(BIN)/mypy >"$$types" 2>&1 & mypy=$$!; \
 	echo "$(PYTEST)   (mypy runs beside it)"; \
-	$(PYTEST); tests=$$?; wait $$mypy; typed=$$?; \
+	$(PYTEST) --durations=15; tests=$$?; wait $$mypy; typed=$$?; \
 	echo "$(BIN)/mypy"; cat "$$types"; rm -f "$$types"; \
 	if [ $$tests != 0 ]; then echo "make test: the test suite failed" >&2; fi; \
 	if [ $$typed != 0 ]; then echo "make test: mypy found errors" >&2; fi; \
