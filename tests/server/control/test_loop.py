@@ -166,7 +166,6 @@ def test_cycle_timer_sections_and_stats() -> None:
         timer.end()
 
 
-
 def test_cycle_timer_stats_while_the_loop_thread_ends_cycles() -> None:
     """/api/health reads the statistics on a web thread while the loop thread ends cycles
     into the full history (each append drops the oldest). Reading must never see the
@@ -199,6 +198,7 @@ def test_cycle_timer_stats_while_the_loop_thread_ends_cycles() -> None:
         t.join(timeout=10)
         sys.setswitchinterval(old)
     assert not t.is_alive()
+
 
 # -- devices from config ----------------------------------------------------------------------
 def test_devices_from_config_real_and_sim(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
