@@ -143,11 +143,20 @@ def _load_main(
 # --------------------------------------------------------------------------- operator
 
 
+def _sent_after(latency_ms: dict[str, float]) -> list[str]:
+    """The loop sections of a tick's ``latency_ms`` (in the order they ran) that had
+    ended when its command went to the servos: those up to its ``deadman`` section
+    when it had one (the held command went out there), else read, infer and control."""
+    names = [k for k in latency_ms if k.startswith("loop.")]
+    if "loop.deadman" in names:
+        return names[: names.index("loop.deadman") + 1]
+    return [f"loop.{k}" for k in SECTIONS if f"loop.{k}" in latency_ms]
+
+
 class _Ticks:
     """Telemetry ticks as (when the tick's command went to the servos, commanded wrist
-    angle), read by a task. The command goes out after the tick's read, infer and control
-    sections (its loop time ``t`` plus their durations), or, in a cycle that released a
-    key after its heartbeat timeout, after its ``deadman`` section, the first."""
+    angle), read by a task: the tick's loop time ``t`` plus the sections before the
+    send (``_sent_after``)."""
 
     def __init__(self) -> None:
         self.items: list[tuple[float, float]] = []
@@ -157,10 +166,7 @@ class _Ticks:
             m = json.loads(await tel.recv())
             if m.get("type") == "telemetry":
                 lat = m["latency_ms"]
-                # A cycle that released a key after its timeout sent the held command in
-                # its first section ("deadman"), before the others.
-                before = ("deadman",) if "loop.deadman" in lat else SECTIONS
-                sent = float(m["t"]) + sum(lat.get(f"loop.{k}", 0.0) for k in before) / 1e3
+                sent = float(m["t"]) + sum(lat[k] for k in _sent_after(lat)) / 1e3
                 self.items.append((sent, float(m["wrist"]["commanded_deg"])))
             elif m.get("type") == "error":
                 raise RuntimeError(f"telemetry error: {m}")

@@ -191,10 +191,12 @@ class ControlLoop:
         frame: Frame | None = None
         estimate: Estimate | None = None
 
-        expiry = self.unit.next_expiry()
-        if expiry is not None and now > expiry:
-            with timer.section("deadman"):
-                self._deadman_step(faults)
+        # The deadman is checked before each slow section, the camera read and the
+        # recognizer (a timeout that passes during the read releases the key when the
+        # read ends, not after the recognizer too), and runs at most once a cycle: the
+        # order of the sections in the tick's timings then says when the held command
+        # went out (the control section itself applies any timeout that passed later).
+        deadman_ran = self._deadman_if_due(faults, ran=False)
 
         with timer.section("read"):
             msg = self._cam.ensure(now)
@@ -214,6 +216,7 @@ class ControlLoop:
         if frame is not None and not frame_fresh:
             faults.append(f"camera: frame is {frame_age:.2f} s old (bound {self.stale_frame_s} s)")
 
+        self._deadman_if_due(faults, ran=deadman_ran)
         with timer.section("infer"):
             if self._reset_requested.is_set():
                 self._reset_requested.clear()
@@ -314,6 +317,19 @@ class ControlLoop:
                 self.unit.handle(ev, t_ev)
             except Exception as e:
                 faults.append(f"input: {e}")
+
+    def _deadman_if_due(self, faults: list[str], *, ran: bool) -> bool:
+        """Run the deadman step (in the ``deadman`` section) when a held arrow's
+        heartbeat timeout has passed and this cycle has not run it yet (``ran``);
+        return whether the cycle has run it now."""
+        if ran:
+            return True
+        expiry = self.unit.next_expiry()
+        if expiry is None or self.clock() <= expiry:
+            return False
+        with self._timer.section("deadman"):
+            self._deadman_step(faults)
+        return True
 
     def _deadman_step(self, faults: list[str]) -> None:
         """A held arrow's heartbeat timeout has passed: take the inputs that have arrived

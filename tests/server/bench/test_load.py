@@ -8,7 +8,13 @@ import math
 
 import pytest
 
-from server.bench.load import _last_change, format_report, run_load_bench, summarize_stops
+from server.bench.load import (
+    _last_change,
+    _sent_after,
+    format_report,
+    run_load_bench,
+    summarize_stops,
+)
 
 
 def test_the_deadman_summary_counts_the_trials_over_the_bound_and_the_early_ones() -> None:
@@ -25,6 +31,21 @@ def test_the_stop_is_the_first_tick_at_the_final_angle() -> None:
     ticks = [(1.0, 0.0), (1.1, 2.0), (1.2, 4.0), (1.3, 4.0), (1.4, 4.0)]
     assert _last_change(ticks, since=0.5) == 1.2
     assert _last_change([(1.0, 3.0), (1.1, 3.0)], since=0.5) == 0.5  # never moved
+
+
+def test_the_command_went_out_after_the_sections_before_the_send() -> None:
+    """Read, infer and control in a cycle without a deadman step; the sections up to
+    the deadman step, in the order they ran, in one with it (start or after the read)."""
+    plain = {"loop.read": 2.0, "loop.infer": 9.0, "loop.control": 0.1, "loop.send": 1.0}
+    assert _sent_after({**plain, "model.backbone": 5.0}) == [
+        "loop.read",
+        "loop.infer",
+        "loop.control",
+    ]
+    first = {"loop.deadman": 0.3, **plain}
+    assert _sent_after(first) == ["loop.deadman"]
+    mid = {"loop.read": 2.0, "loop.deadman": 0.3, "loop.infer": 9.0, "loop.send": 1.0}
+    assert _sent_after(mid) == ["loop.read", "loop.deadman"]
 
 
 @pytest.mark.slow

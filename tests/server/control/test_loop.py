@@ -362,6 +362,35 @@ def test_the_loop_runs_its_next_cycle_just_after_a_heartbeat_expiry() -> None:
     assert "deadman" not in loop.run_once().timings_ms  # nothing left to expire
 
 
+def test_a_timeout_that_passes_during_the_camera_read_is_sent_before_the_recognizer() -> None:
+    """A cycle that starts just before a silent client's timeout (the read takes 20 ms
+    here) releases the key when the read ends, before the recognizer runs: the held
+    command goes out in a ``deadman`` section between read and infer, once."""
+    loop, clock, _, bus, rec = make_loop(mode="manual", read_cost_s=0.02)
+    sent_at: list[tuple[float, int]] = []
+    apply = bus.apply
+
+    def timed_apply(cmd: ServoCommand) -> ArmState:
+        sent_at.append((clock.t, rec.steps))
+        return apply(cmd)
+
+    bus.apply = timed_apply  # type: ignore[method-assign]
+    loop.run_once()
+    loop.submit(InputEvent("keydown", "right"))
+    pressed = clock.t
+    loop.run_once()
+    expiry = pressed + loop.unit.config.heartbeat_timeout_s
+    started = clock.t = expiry - 0.005  # the timeout passes 5 ms into the read
+    steps = rec.steps
+    tick = loop.run_once()
+    assert loop.unit.held_keys == frozenset()
+    assert list(tick.timings_ms)[:3] == ["read", "deadman", "infer"]
+    # Sent when the read ended, before the recognizer's step; then by the send section.
+    assert sent_at[-2] == (pytest.approx(started + 0.02), steps)
+    assert sent_at[-1][1] == steps + 1
+    assert bus.sent[-2] == bus.sent[-1] == tick.command
+
+
 def test_a_heartbeat_that_arrived_before_the_expiry_cycle_keeps_the_key() -> None:
     loop, clock, _, bus, _ = make_loop(mode="manual")
     loop.run_once()
