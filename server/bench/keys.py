@@ -44,6 +44,7 @@ import numpy as np
 
 from core.errors import UserError
 from server.bench.hogs import cpu_hogs
+from server.bench.proc_cpu import CpuMeter, browser_pids
 from server.wire.protocol import ModelName
 
 log = logging.getLogger(__name__)
@@ -88,6 +89,20 @@ _ARRIVED = (
 _REASSERTED = (
     "() => Number(document.querySelector('[data-testid=held-keys]').dataset.reasserted || '0')"
 )
+
+
+def _view_pixel_ratio(page: Any) -> float | None:
+    """Canvas pixels per CSS pixel of the 3-D view's frame (None: no canvas found)."""
+    for frame in page.frames:
+        if "/viser/" not in frame.url:
+            continue
+        got = frame.evaluate(
+            "() => { const c = document.querySelector('canvas');"
+            " return c && c.clientWidth ? c.width / c.clientWidth : null; }"
+        )
+        if got is not None:
+            return float(got)
+    return None
 
 
 def _pct(xs: list[float], q: float) -> float | None:
@@ -184,6 +199,16 @@ def run_keys_bench(
     first: dict[str, float] = {}
     hold_rows: list[dict[str, float]] = []
     view_visible: float | None = None  # the share of the 3-D view's frame on screen
+    view_dpr: float | None = None  # the 3-D view's canvas pixels per CSS pixel
+    loop_pid = getattr(console, "loop_pid", None)
+    meter = CpuMeter(
+        {
+            "browser": browser_pids,
+            "loop": lambda: [] if loop_pid is None else [loop_pid],
+            "web": lambda: [os.getpid()],
+        }
+    )
+    cpu: dict[str, float] = {}
     rates: dict[str, int] = {}
     load0 = os.getloadavg()[0]
     wall0 = time.monotonic()
@@ -236,8 +261,10 @@ def run_keys_bench(
                     if box is not None and box["height"] > 0:
                         shown = min(box["y"] + box["height"], 720.0) - max(box["y"], 0.0)
                         view_visible = max(0.0, shown) / box["height"]
+                    view_dpr = _view_pixel_ratio(page)
                 settle(page, 400)
                 t_start = time.time() * 1e3
+                meter.start()
                 for i in range(trials):
                     key = "ArrowRight" if i % 2 == 0 else "ArrowLeft"
                     s, p = press(page, key, i + 1)
@@ -266,6 +293,7 @@ def run_keys_bench(
                         }
                     )
                     log.info("hold %d: %s", h, hold_rows[-1])
+                cpu = meter.stop()
                 times = [
                     float(x)
                     for x in page.evaluate("() => window.__keysProbe.times")
@@ -289,6 +317,8 @@ def run_keys_bench(
         "loop": "thread of the web process" if in_process else "own process",
         "view3d": view3d,
         "view3d_on_screen_fraction": view_visible,
+        "view3d_pixel_ratio": view_dpr,
+        "cpu_cores": cpu,
         "hogs": hogs,
         "cpus": os.cpu_count(),
         "load_avg_1m": [load0, os.getloadavg()[0]],
@@ -315,7 +345,11 @@ def format_report(r: dict[str, Any]) -> str:
     view = "no 3-D view"
     if r["view3d"]:
         shown = r["view3d_on_screen_fraction"]
-        view = f"3-D view on ({'?' if shown is None else f'{100 * shown:.0f} %'} of it on screen)"
+        dpr = r.get("view3d_pixel_ratio")
+        view = (
+            f"3-D view on ({'?' if shown is None else f'{100 * shown:.0f} %'} of it on screen, "
+            f"{'?' if dpr is None else f'{dpr:.2g}'} canvas pixels per CSS pixel)"
+        )
     lines = [
         f"keydown → servo command and → page telemetry: {r['trials']} key presses in headless "
         f"Chromium (software GL), {view}, {r['hogs']} CPU hogs, loop ({r['loop']}) "
@@ -333,6 +367,9 @@ def format_report(r: dict[str, Any]) -> str:
             f"hold {i + 1}: moved {h['moved_deg']:.0f}° of {h['expected_deg']:.0f}°, "
             f"{h['early_releases']} early releases"
         )
+    if r.get("cpu_cores"):
+        used = ", ".join(f"{k} {v:.2f}" for k, v in r["cpu_cores"].items())
+        lines.append(f"cores used during the presses and holds: {used}")
     lines.append(
         f"CPU: {r['cpus']} cores, 1-min load average {r['load_avg_1m'][0]:.1f} at the start, "
         f"{r['load_avg_1m'][1]:.1f} at the end ({r['wall_s']:.0f} s)"
