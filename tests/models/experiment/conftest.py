@@ -3,7 +3,7 @@
 Several tests need a finished ``grasp experiment --preset tiny --backbone random`` run
 (seed 0): the end-to-end check reads its metrics, the resume check resumes a copy, the
 seed and Ray tests compare their runs with it, and the shipped-backbone check and the
-corruption benchmark reuse its rendered frames. Rendering and training it once instead of
+``grasp robustness`` check reuse its rendered frames. Rendering and training it once instead of
 in every test saves minutes of the suite.
 
 It is built once per test run, whatever the number of pytest-xdist workers: the first

@@ -21,6 +21,8 @@ from models.experiment.robustness import (
     summarize_results,
 )
 
+from .conftest import TinyExperiment, copy_dataset
+
 
 def test_condition_metrics_known_answers() -> None:
     correct = np.array([True, True, False, False, True])
@@ -151,13 +153,14 @@ def test_the_report_opens_with_the_corruption_table_beside_tables_i_ii(tmp_path:
 
 
 @pytest.mark.slow
-def test_grasp_robustness_on_a_tiny_dataset(tmp_path: Path) -> None:
+def test_grasp_robustness_on_a_tiny_dataset(
+    tmp_path: Path, tiny_experiment: TinyExperiment
+) -> None:
     from grasp.cli import main
-    from sim.dataset import generate
-    from sim.presets import get_preset
 
-    data = tmp_path / "data"
-    generate(data, get_preset("tiny"), seed=0, splits=["clean", "ufbg"], progress=False)
+    # The tiny preset's Clean and UfBg frames (seed 0): the shared tiny experiment's
+    # (conftest.py), the same frames ``generate(data, get_preset("tiny"), seed=0)`` renders.
+    data = copy_dataset(tiny_experiment.dataset, tmp_path / "data")
     runs = [str(CHECKPOINT_DIR / "bmlp"), str(CHECKPOINT_DIR / "bgru")]
 
     def bench(out: Path, *extra: str) -> dict[str, Any]:
