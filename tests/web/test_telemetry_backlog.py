@@ -33,7 +33,9 @@ def test_a_blocked_page_gets_the_newest_tick_not_a_backlog(
         page.add_init_script(PAGE_PROBE)
         open_console(page, s.url)
         page.wait_for_function("() => window.__keysProbe.seqs.length >= 10", timeout=TIMEOUT_MS)
+        seq0 = _published(s.console)
         mark = int(page.evaluate(BLOCK))
+        during = _published(s.console) - seq0  # ticks the loop published meanwhile
         page.wait_for_function(
             "(m) => window.__keysProbe.seqs.length >= m + 6", arg=mark, timeout=TIMEOUT_MS
         )
@@ -45,4 +47,12 @@ def test_a_blocked_page_gets_the_newest_tick_not_a_backlog(
     assert jump is not None, f"no jump to the newest tick after the block: {after}"
     stale = jump  # after[0 .. jump-1] waited in the browser while it was blocked
     assert stale <= 2, f"{stale} stale messages were queued in the browser: {after}"
-    assert after[jump] - before[-1] > 10, (before[-3:], after[:6])
+    # ... skipping what was published meanwhile (at least half of it: the loop's own
+    # rate under load sets how much that is, 45 ticks at 30 Hz on a quiet machine).
+    assert after[jump] - before[-1] > during // 2, (during, before[-3:], after[:6])
+
+
+def _published(console: Any) -> int:
+    """The telemetry hub's sequence number: how many ticks it has published."""
+    got = console.hub.latest()
+    return 0 if got is None else int(got[0])
