@@ -3,8 +3,8 @@
 The console runs on the simulated arm (shipped recognizer when installed) in manual mode
 behind a real uvicorn on 127.0.0.1 and serves the built web client (``web/dist``). A
 headless Chromium (Playwright, software rendering) opens the console page logged in as
-an operator; each trial presses → or ← (alternately) and measures, from the moment the
-key press is handed to the browser:
+an operator; each trial presses → or ← (toward the far end of the wrist's range, so
+that it moves) and measures, from the moment the key press is handed to the browser:
 
 * **servo**: the first servo command that turns the wrist: the tick whose command
   changed, at the moment its "send" section began (tick start + read + infer + control
@@ -44,7 +44,7 @@ import numpy as np
 
 from core.errors import UserError
 from server.bench.hogs import cpu_hogs
-from server.bench.proc_cpu import CpuMeter, browser_pids
+from server.bench.proc_cpu import CpuMeter, browser_groups
 from server.wire.protocol import ModelName
 
 log = logging.getLogger(__name__)
@@ -81,6 +81,9 @@ PAGE_PROBE = """
 })();
 """
 
+#: How often the bench's page-side waits look (ms).
+POLL_MS = 10
+
 #: The arrival time of the first telemetry message of tick ``t`` or later (null: none yet).
 _ARRIVED = (
     "(t) => { const p = window.__keysProbe; const i = p.ticks.findIndex((k) => k >= t);"
@@ -96,9 +99,12 @@ def _view_pixel_ratio(page: Any) -> float | None:
     for frame in page.frames:
         if "/viser/" not in frame.url:
             continue
-        got = frame.evaluate(
-            "() => { const c = document.querySelector('canvas');"
-            " return c && c.clientWidth ? c.width / c.clientWidth : null; }"
+        got = frame.evaluate(  # the scene's canvas: the largest drawn one (Viser
+            # overlays an empty 2-D canvas of the same size)
+            "() => { const cs = [...document.querySelectorAll('canvas')]"
+            ".filter((c) => c.clientWidth > 0 && c.width > 0)"
+            ".sort((a, b) => b.clientWidth * b.clientHeight - a.clientWidth * a.clientHeight);"
+            " return cs.length ? cs[0].width / cs[0].clientWidth : null; }"
         )
         if got is not None:
             return float(got)
@@ -135,6 +141,7 @@ def run_keys_bench(
     from server.auth.deps import COOKIE
     from server.auth.service import Auth
     from server.bench.console import bench_backend
+    from server.control.wrist import WRIST_MAX_DEG, WRIST_MIN_DEG
     from server.db.engine import sqlite_url
     from server.settings import DEFAULT_WEB_DIST
 
@@ -200,14 +207,12 @@ def run_keys_bench(
     hold_rows: list[dict[str, float]] = []
     view_visible: float | None = None  # the share of the 3-D view's frame on screen
     view_dpr: float | None = None  # the 3-D view's canvas pixels per CSS pixel
-    loop_pid = getattr(console, "loop_pid", None)
-    meter = CpuMeter(
-        {
-            "browser": browser_pids,
-            "loop": lambda: [] if loop_pid is None else [loop_pid],
-            "web": lambda: [os.getpid()],
-        }
-    )
+
+    def loop_pids() -> list[int]:  # the loop's process exists once the console started
+        pid = getattr(console, "loop_pid", None)
+        return [] if pid is None else [int(pid)]
+
+    meter = CpuMeter({**browser_groups(), "loop": loop_pids, "web": lambda: [os.getpid()]})
     cpu: dict[str, float] = {}
     rates: dict[str, int] = {}
     load0 = os.getloadavg()[0]
@@ -224,7 +229,11 @@ def run_keys_bench(
         page.keyboard.down(key)
         if not moved.wait(5.0):
             raise RuntimeError(f"press {i}: no servo command within 5 s of {key}")
-        page.wait_for_function(f"() => ({_ARRIVED})({state['tick']}) !== null", timeout=5000)
+        # Polled on a timer: the default, on animation frames, stops while the page draws
+        # no frames (its compositor waits for the GPU process, busy with the 3-D view).
+        page.wait_for_function(
+            f"() => ({_ARRIVED})({state['tick']}) !== null", timeout=5000, polling=POLL_MS
+        )
         hit = float(page.evaluate(_ARRIVED, state["tick"]))
         return (state["at"] - t0) * 1e3, hit - w0 * 1e3
 
@@ -247,7 +256,9 @@ def run_keys_bench(
                 page.wait_for_selector(
                     "[data-testid=conn-telemetry][data-state=open]", timeout=30000
                 )
-                page.wait_for_function("() => window.__keysProbe.last !== null", timeout=30000)
+                page.wait_for_function(
+                    "() => window.__keysProbe.last !== null", timeout=30000, polling=POLL_MS
+                )
                 # The first press, as soon as the page is ready (the 3-D view still loading).
                 s, p = press(page, "ArrowRight", 0)
                 first = {"servo_ms": s, "page_ms": p}
@@ -266,7 +277,9 @@ def run_keys_bench(
                 t_start = time.time() * 1e3
                 meter.start()
                 for i in range(trials):
-                    key = "ArrowRight" if i % 2 == 0 else "ArrowLeft"
+                    # Toward the far end of the range, so that every press moves the wrist.
+                    mid = (WRIST_MIN_DEG + WRIST_MAX_DEG) / 2
+                    key = "ArrowRight" if float(state["deg"] or 0.0) < mid else "ArrowLeft"
                     s, p = press(page, key, i + 1)
                     servo.append(s)
                     page_ms.append(p)

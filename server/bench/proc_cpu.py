@@ -98,3 +98,32 @@ class CpuMeter:
 def browser_pids(root: int | None = None) -> list[int]:
     """The Chromium processes started below ``root`` (default: this process)."""
     return [p for p in descendants(os.getpid() if root is None else root) if "chrom" in _comm(p)]
+
+
+def chromium_kind(pid: int) -> str:
+    """A Chromium process's ``--type`` (``gpu-process``, ``renderer``, …); ``browser``
+    for the main process, which has none."""
+    try:
+        raw = (PROC / str(pid) / "cmdline").read_bytes()
+    except OSError:
+        return "gone"
+    # Chromium rewrites its command line as one space-separated title: split on both.
+    for a in raw.replace(b"\0", b" ").split():
+        if a.startswith(b"--type="):
+            return a[len(b"--type=") :].decode(errors="replace")
+    return "browser"
+
+
+def browser_groups(root: int | None = None) -> dict[str, Callable[[], list[int]]]:
+    """The browser's processes in three groups: ``gpu`` (which draws and composites,
+    in software without a GPU), ``renderers`` (pages and out-of-process frames, their
+    scripts and layout) and ``browser other`` (main process, network, utilities)."""
+
+    def kind_is(pred: Callable[[str], bool]) -> Callable[[], list[int]]:
+        return lambda: [p for p in browser_pids(root) if pred(chromium_kind(p))]
+
+    return {
+        "gpu": kind_is(lambda k: k == "gpu-process"),
+        "renderers": kind_is(lambda k: k == "renderer"),
+        "browser other": kind_is(lambda k: k not in ("gpu-process", "renderer")),
+    }

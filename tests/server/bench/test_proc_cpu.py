@@ -5,7 +5,7 @@ import time
 
 import pytest
 
-from server.bench.proc_cpu import CpuMeter, descendants
+from server.bench.proc_cpu import CpuMeter, chromium_kind, descendants
 
 SPIN = "import time\nend = time.monotonic() + 30\nwhile time.monotonic() < end:\n    pass\n"
 
@@ -31,3 +31,20 @@ def test_the_meter_charges_each_group_with_its_own_processes() -> None:
     assert used["spin"] > 0.0
     with pytest.raises(RuntimeError):
         meter.stop()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_chromium_process_is_known_by_its_type_argument() -> None:
+    child = subprocess.Popen(
+        [sys.executable, "-c", "import time; time.sleep(30)", "--type=gpu-process"]
+    )
+    try:
+        deadline = time.monotonic() + 10
+        while chromium_kind(child.pid) != "gpu-process" and time.monotonic() < deadline:
+            time.sleep(0.01)  # until the child has exec'd
+        assert chromium_kind(child.pid) == "gpu-process"
+    finally:
+        child.kill()
+        child.wait()
+    assert chromium_kind(os.getpid()) == "browser"  # no --type: the main process
+    assert chromium_kind(child.pid) == "gone"
