@@ -19,6 +19,7 @@ of the web process). The path is the whole one an operator's key takes: browser 
 page → control worker → WebSocket → server → loop process → next tick → servo bus, and
 back over ``/ws/telemetry`` to the page.
 
+``view_hidden`` runs it with the view hidden in the page (as its Hide button leaves it).
 ``view3d`` runs the console with its 3-D view (Viser, behind ``/viser/``), waits until
 the page's embedded view has drawn, and checks it is on screen. ``hogs`` starts that many
 CPU-burning processes for the run. ``holds`` holds an arrow key for ``hold_s`` seconds
@@ -81,6 +82,10 @@ PAGE_PROBE = """
 })();
 """
 
+#: Added before the console page's scripts with ``view_hidden``: the page's 3-D view is
+#: hidden as the operator's Hide button leaves it (web/src/main.ts, VIEW_HIDDEN_KEY).
+HIDE_VIEW = "try { localStorage.setItem('grasp.view3d.hidden', 'true'); } catch (e) {}"
+
 #: How often the bench's page-side waits look (ms).
 POLL_MS = 10
 
@@ -133,6 +138,7 @@ def run_keys_bench(
     chromium: Path = CHROMIUM,
     in_process: bool = False,
     view3d: bool = False,
+    view_hidden: bool = False,
     hogs: int = 0,
     holds: int = 0,
     hold_s: float = 2.0,
@@ -147,6 +153,8 @@ def run_keys_bench(
 
     if trials < 1:
         raise UserError(f"trials must be at least 1, got {trials}")
+    if view_hidden and not view3d:
+        raise UserError("view_hidden needs view3d (grasp bench keys --view3d --view-hidden)")
     if hogs < 0 or holds < 0:
         raise UserError(f"hogs and holds must be 0 or more, got {hogs} and {holds}")
     if not hold_s > 0:
@@ -250,6 +258,8 @@ def run_keys_bench(
                 )
                 page = browser.new_page(viewport={"width": 1280, "height": 720})
                 page.add_init_script(PAGE_PROBE)
+                if view_hidden:  # as if the operator had pressed Hide before
+                    page.add_init_script(HIDE_VIEW)
                 page.context.add_cookies([{"name": COOKIE, "value": token, "url": server.url}])
                 page.goto(server.url + "/")
                 page.wait_for_selector("[data-testid=conn-control][data-state=open]", timeout=30000)
@@ -264,7 +274,7 @@ def run_keys_bench(
                 first = {"servo_ms": s, "page_ms": p}
                 settle(page, 300)
                 page.keyboard.up("ArrowRight")
-                if view3d:
+                if view3d and not view_hidden:
                     frame = page.frame_locator("[data-testid=viser-frame]")
                     frame.locator("canvas").first.wait_for(state="visible", timeout=60000)
                     settle(page, 2000)  # the scene arrives over viser's socket
@@ -329,6 +339,7 @@ def run_keys_bench(
         "recognizer": console.health().model,
         "loop": "thread of the web process" if in_process else "own process",
         "view3d": view3d,
+        "view3d_hidden": view_hidden,
         "view3d_on_screen_fraction": view_visible,
         "view3d_pixel_ratio": view_dpr,
         "cpu_cores": cpu,
@@ -356,7 +367,9 @@ def run_keys_bench(
 def format_report(r: dict[str, Any]) -> str:
     rec = r["recognizer"] or "none (loop without inference)"
     view = "no 3-D view"
-    if r["view3d"]:
+    if r.get("view3d_hidden"):
+        view = "3-D view running but hidden in the page (its Hide button)"
+    elif r["view3d"]:
         shown = r["view3d_on_screen_fraction"]
         dpr = r.get("view3d_pixel_ratio")
         view = (

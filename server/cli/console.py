@@ -456,6 +456,7 @@ def cmd_bench_keys(args: argparse.Namespace) -> int:
         model=args.model,
         in_process=args.in_process,
         view3d=args.view3d,
+        view_hidden=args.view_hidden,
         hogs=args.hogs,
         holds=args.holds,
         hold_s=args.hold_s,
@@ -633,6 +634,7 @@ def register(sub: Commands) -> None:
             "  grasp bench keys\n"
             "  grasp bench keys --trials 40 --json\n"
             "  grasp bench keys --view3d --holds 3 --hogs 2\n"
+            "  grasp bench keys --view3d --view-hidden --holds 2\n"
         ),
     )
     p.add_argument("--trials", type=int, default=20, help="key presses")
@@ -640,6 +642,12 @@ def register(sub: Commands) -> None:
         "--view3d",
         action="store_true",
         help="run the console with its 3-D view, visible in the page (software GL)",
+    )
+    p.add_argument(
+        "--view-hidden",
+        action="store_true",
+        dest="view_hidden",
+        help="with --view3d: the page's 3-D view hidden, as its Hide button leaves it",
     )
     p.add_argument("--hogs", type=int, default=0, help="CPU-burning processes during the run")
     p.add_argument(

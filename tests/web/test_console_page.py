@@ -147,6 +147,47 @@ def deg(page: Any, name: str) -> float:
     return float(tid(page, name).get_attribute("data-deg") or "nan")
 
 
+def test_the_operator_can_hide_the_3d_view_and_the_browser_remembers(
+    page: Any, base_url: str, served: Served
+) -> None:
+    """Hide unloads the 3-D view's frame (nothing left to draw, so it costs no CPU) and
+    says why one would; the choice outlives a reload, the console works without the
+    view, and Show loads it again through the console's origin."""
+    from playwright.sync_api import expect
+
+    open_console(page, base_url)
+    frame, toggle, off = tid(page, "viser-frame"), tid(page, "view-toggle"), tid(page, "viser-off")
+    expect(frame).to_have_attribute("src", f"{base_url}/viser/")
+    expect(toggle).to_have_text("Hide")
+    expect(off).to_be_hidden()
+    toggle.click()
+    expect(frame).to_have_attribute("src", "about:blank")
+    expect(frame).to_be_hidden()
+    expect(off).to_be_visible()
+    expect(off).to_contain_text("half a core")
+    expect(toggle).to_have_text("Show")
+    expect(toggle).to_have_attribute("aria-pressed", "true")
+    expect(tid(page, "view-presets")).to_be_hidden()
+
+    page.reload()
+    open_console(page, base_url)  # telemetry and control open without the view
+    expect(toggle).to_have_text("Show")
+    expect(off).to_be_visible()
+    assert frame.get_attribute("src") in (None, "about:blank")
+    wait_samples(page, 5)
+
+    toggle.click()
+    expect(frame).to_have_attribute("src", f"{base_url}/viser/")
+    expect(frame).to_be_visible()
+    expect(off).to_be_hidden()
+    expect(page.frame_locator("[data-testid=viser-frame]").locator("body")).to_have_text(
+        "scene", timeout=TIMEOUT_MS
+    )
+    page.reload()
+    open_console(page, base_url)
+    expect(frame).to_have_attribute("src", f"{base_url}/viser/")
+
+
 def test_page_loads_and_traces_update(
     page: Any, base_url: str, served: Served, artifacts: Path
 ) -> None:

@@ -54,6 +54,8 @@ const START_CAP_MS = 8000;
  *  up to RELOAD_MAX_MS while it stays away. */
 const RELOAD_FIRST_MS = 2000;
 const RELOAD_MAX_MS = 30_000;
+/** localStorage key: "true" while the operator keeps the 3-D view hidden. */
+const VIEW_HIDDEN_KEY = "grasp.view3d.hidden";
 
 /** The embedded 3-D view and its camera presets. A preset reloads the iframe with
  *  Viser's initialCameraPosition / initialCameraLookAt URL parameters, so it moves this
@@ -67,7 +69,12 @@ const RELOAD_MAX_MS = 30_000;
 class ViserFrame {
   private readonly frame = byTestId<HTMLIFrameElement>("viser-frame");
   private readonly missing = byTestId("viser-missing");
+  private readonly off = byTestId("viser-off");
+  private readonly toggle = byTestId<HTMLButtonElement>("view-toggle");
   private readonly presetsEl = byTestId("view-presets");
+  /** The operator hid the view (remembered by this browser): no frame is loaded, so it
+   *  costs no CPU; the presets and the reload on a closed socket wait for Show. */
+  private hiddenByOperator = readHidden();
   private base: URL | null = null;
   private presets: ViewPreset[] = [];
   private current = 0;
@@ -81,6 +88,10 @@ class ViserFrame {
   });
 
   constructor() {
+    this.toggle.addEventListener("click", () => {
+      this.setHidden(!this.hiddenByOperator);
+      this.toggle.blur();
+    });
     window.addEventListener("message", (ev) => {
       if (ev.source === null || ev.source !== this.frame.contentWindow) return;
       const state: unknown = (ev.data as { graspView?: unknown } | null)?.graspView;
@@ -108,7 +119,7 @@ class ViserFrame {
    *  ticket), backing off while the view stays away. */
   private closed(): void {
     this.frame.dataset["socket"] = "closed";
-    if (this.reloadTimer !== null) return;
+    if (this.reloadTimer !== null || this.hiddenByOperator) return;
     this.reloadTimer = window.setTimeout(() => {
       this.reloadTimer = null;
       this.reloadDelayMs = Math.min(this.reloadDelayMs * 2, RELOAD_MAX_MS);
@@ -116,13 +127,47 @@ class ViserFrame {
     }, this.reloadDelayMs);
   }
 
+  /** Hide the view (unload its frame) or show it again (a fresh ticket), and remember
+   *  the choice in this browser. */
+  private setHidden(hidden: boolean): void {
+    this.hiddenByOperator = hidden;
+    try {
+      if (hidden) window.localStorage.setItem(VIEW_HIDDEN_KEY, "true");
+      else window.localStorage.removeItem(VIEW_HIDDEN_KEY);
+    } catch {
+      // storage refused (private mode): the choice lasts until the page reloads
+    }
+    this.apply();
+    if (!hidden) this.load(true);
+  }
+
+  /** Frame, placeholder and button as the view's availability and the choice say. */
+  private apply(): void {
+    const available = this.base !== null;
+    const hidden = this.hiddenByOperator;
+    this.toggle.hidden = !available;
+    this.toggle.textContent = hidden ? "Show" : "Hide";
+    this.toggle.setAttribute("aria-pressed", String(hidden));
+    this.toggle.title = hidden ? "draw the 3-D view again" : "hide the 3-D view (this browser remembers it)";
+    this.missing.hidden = available;
+    this.off.hidden = !(available && hidden);
+    this.frame.hidden = !available || hidden;
+    this.presetsEl.hidden = hidden;
+    if (hidden) {
+      if (this.reloadTimer !== null) window.clearTimeout(this.reloadTimer);
+      this.reloadTimer = null;
+      if (this.frame.getAttribute("src") !== null) this.frame.src = "about:blank"; // unloads Viser: nothing draws
+      delete this.frame.dataset["socket"];
+      this.markStarted(); // nothing to wait for before the control socket opens
+    }
+  }
+
   show(url: string | null, presets: ViewPreset[]): void {
     if (url === null) {
       this.markStarted();
       this.base = null;
-      this.frame.hidden = true;
-      this.missing.hidden = false;
       this.presetsEl.replaceChildren();
+      this.apply();
       return;
     }
     const u = new URL(url, window.location.href);
@@ -148,15 +193,14 @@ class ViserFrame {
         }),
       );
     }
-    this.load();
-    this.frame.hidden = false;
-    this.missing.hidden = true;
+    this.apply();
+    if (!this.hiddenByOperator) this.load();
   }
 
   /** Point the frame at the view (with the current preset); `again`: even when it
    *  shows that address already. Each load is a fresh ticket (server/view3d/tickets.py). */
   private load(again = false): void {
-    if (this.base === null) return;
+    if (this.base === null || this.hiddenByOperator) return;
     const u = new URL(this.base.toString());
     const pr = this.presets[this.current];
     if (pr !== undefined && this.current > 0) {
@@ -175,6 +219,14 @@ class ViserFrame {
       this.frame.src = src;
     }
     this.presetsEl.querySelectorAll("button").forEach((b, i) => b.classList.toggle("on", i === this.current));
+  }
+}
+
+function readHidden(): boolean {
+  try {
+    return window.localStorage.getItem(VIEW_HIDDEN_KEY) === "true";
+  } catch {
+    return false;
   }
 }
 
