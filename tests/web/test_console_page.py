@@ -514,29 +514,32 @@ def _stall_main_thread(page: Any, ms: int) -> None:
 def test_heartbeats_keep_their_pace_while_the_page_is_busy(
     page: Any, web_dist: Path, tmp_path: Path
 ) -> None:
-    """A 600 ms stall of the page's main thread (heavy drawing) no longer lets the
-    server's fail-safe release a held key: the heartbeats come from a worker.
+    """A 600 ms stall of the page's main thread (heavy drawing) does not stop the
+    heartbeats of a held key: they come from a worker. The server receives several
+    during the stall (a heartbeat timer on the main thread could not fire in it: at most
+    one overdue beat would reach the server as the stall ends).
 
-    The fail-safe here is 450 ms, not the default 250 ms: still shorter than the stall (a
-    heartbeat sent by the main thread would come too late), with room for a loaded
-    machine to delay the worker's 100 ms heartbeats (at 250 ms, a run with other jobs on
-    both cores saw the key released)."""
+    Whether the fail-safe then keeps the key is not asserted: on a machine whose cores
+    are full the worker's 100 ms beats can still arrive too late for it, and releasing
+    the key then is the server's job (a full run of the suite saw that once, at a 450 ms
+    fail-safe)."""
     from playwright.sync_api import expect
 
     with _served(web_dist, tmp_path, heartbeat_timeout_s=0.45) as s:
         browser_login(page, s.url, s.token)
         _hold_right_in_manual_mode(page, s.url)
+        beats = s.control_log.count("heartbeat")
         _stall_main_thread(page, 600)
+        during = s.control_log.count("heartbeat") - beats
+        assert during >= 2, f"{during} heartbeats reached the server during a 600 ms stall"
         before = deg(page, "wrist-commanded")
-        page.wait_for_function(
+        page.wait_for_function(  # still held (or pressed again by the page): it turns
             "d => Number(document.querySelector('[data-testid=wrist-commanded]')"
             ".dataset.deg) > d + 3",
             arg=before,
             timeout=TIMEOUT_MS,
         )
         held = tid(page, "held-keys")
-        expect(held).not_to_have_attribute("data-server-released", "right")
-        assert "right" in s.console.unit.held_keys
         page.keyboard.up("ArrowRight")
         expect(held).to_have_attribute("data-held", "")
 
