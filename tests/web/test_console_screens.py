@@ -450,30 +450,32 @@ def test_an_observer_sees_view_only_not_a_fault(page: Any, served: Served) -> No
 
 
 def test_a_key_the_server_released_is_logged_and_shown(
-    page: Any, base_url: str, served: Served
+    page: Any, web_dist: Path, tmp_path: Path
 ) -> None:
     """The page holds → while the server lets go of it (here a release of every
     connection's keys, as a lease change does): the page says so instead of showing the
-    key as held."""
+    key as held. The heartbeat fail-safe is set to 5 s, so that on a machine whose cores
+    are full a late heartbeat does not release the key first (a full run saw that)."""
     from playwright.sync_api import expect
 
     from server.wire.protocol import ReleaseAll
 
-    open_console(page, base_url)
-    page.keyboard.down("ArrowRight")
-    expect(tid(page, "autonomy-state")).to_have_attribute(
-        "data-state", "suspended", timeout=TIMEOUT_MS
-    )
-    wait_samples(page, 3)
-    expect(tid(page, "action-log").locator("li[data-kind=released]")).to_have_count(0)
-    served.console.control(ReleaseAll(type="release_all"), source=None)
-    expect(tid(page, "action-log").locator("li[data-kind=released]")).to_have_count(
-        1, timeout=TIMEOUT_MS
-    )
-    expect(tid(page, "held-keys")).to_have_attribute("data-released", "true")
-    expect(tid(page, "held-keys")).to_contain_text("press it again")
-    page.keyboard.up("ArrowRight")
-    expect(tid(page, "held-keys")).to_have_attribute("data-released", "false")
+    with _served(web_dist, tmp_path, heartbeat_timeout_s=5.0) as s:
+        browser_login(page, s.url, s.token)
+        open_console(page, s.url)
+        page.keyboard.down("ArrowRight")
+        expect(tid(page, "autonomy-state")).to_have_attribute(
+            "data-state", "suspended", timeout=TIMEOUT_MS
+        )
+        wait_samples(page, 3)
+        released = tid(page, "action-log").locator("li[data-kind=released]")
+        expect(released).to_have_count(0)
+        s.console.control(ReleaseAll(type="release_all"), source=None)
+        expect(released).to_have_count(1, timeout=TIMEOUT_MS)
+        expect(tid(page, "held-keys")).to_have_attribute("data-released", "true")
+        expect(tid(page, "held-keys")).to_contain_text("press it again")
+        page.keyboard.up("ArrowRight")
+        expect(tid(page, "held-keys")).to_have_attribute("data-released", "false")
 
 
 def test_a_lease_refusal_is_shown_in_plain_words(
