@@ -199,17 +199,34 @@ def test_operator_controls_and_arm_state_fit_a_1280x720_laptop(
     page.screenshot(path=str(artifacts / "console-1280x720-estop.png"))
 
 
+def _degraded_health(route: Any) -> None:
+    """A route handler: the server's health answer, degraded by a slow loop (the longest
+    health line the console shows, on a line of its own under the connection pills)."""
+    import json
+
+    body = route.fetch().json()
+    body["status"] = "degraded"
+    body["warnings"] = [
+        "control loop at 21.0 Hz, below 27.0 Hz (90% of 30 Hz)",
+        "30% of recent ticks overran their period (more than 10%)",
+    ]
+    route.fulfill(status=200, content_type="application/json", body=json.dumps(body))
+
+
 def test_a_running_study_session_leaves_the_controls_on_a_1280x720_screen(
     sized: Any, web_dist: Path, tmp_path: Path, artifacts: Path
 ) -> None:
     """The study banner under the top bar pushes the panels down: the operator's controls
-    and the recording-status line under them still fit a 1280×720 laptop."""
+    and the recording-status line under them still fit a 1280×720 laptop. On a busy
+    laptop the degraded health line makes the top bar a line taller too; that worst
+    case is the one checked, whatever the machine running the test is doing."""
     from playwright.sync_api import expect
 
     with study_served(web_dist, tmp_path / "console.db") as study:
         api = study.api()
         pid = api.post("/api/participants", json={"code": "P01"}).json()["id"]
         page = sized(LAPTOP)
+        page.route("**/api/health", _degraded_health)
         sign_in(page, study.url, "clara", "/")
         open_console(page, study.url)
         api.post("/api/sessions", json={"participant_id": pid})
@@ -217,11 +234,30 @@ def test_a_running_study_session_leaves_the_controls_on_a_1280x720_screen(
             "data-state", "running", timeout=TIMEOUT_MS
         )
         expect(tid(page, "record-status")).not_to_be_empty(timeout=TIMEOUT_MS)
+        expect(tid(page, "health")).to_have_attribute("data-status", "degraded")
         page.screenshot(path=str(artifacts / "console-1280x720-study.png"))
         assert page.evaluate("window.scrollY") == 0
         wanted = (*OPERATOR_VIEW, "study-banner", "record-toggle", "record-status")
         outside = {t: box for t in wanted for ok, box in [in_view(page, t)] if not ok}
         assert outside == {}, f"with the study banner, off screen at 1280×720: {outside}"
+        # The texts in that column that grow with what happens (autonomy's reason, the
+        # held keys, a refusal, the recording's file) are held to their lines: the
+        # longest of each, set and measured in one script, moves nothing.
+        moved = page.evaluate(
+            """(ids) => {
+                const q = (t) => document.querySelector(`[data-testid=${t}]`);
+                const bottoms = () => ids.map((t) => q(t).getBoundingClientRect().bottom);
+                const before = bottoms();
+                const long = 'a long message that does not fit on one line '.repeat(6);
+                for (const t of ['autonomy-detail', 'held-keys', 'settings-status',
+                                 'effective-theta', 'record-status']) q(t).textContent = long;
+                const after = bottoms();
+                return ids.filter((t, i) => after[i] !== before[i]);
+            }""",
+            list(wanted),
+        )
+        assert moved == [], f"a long text moved {moved}"
+        page.unroute_all(behavior="ignoreErrors")  # a poll in flight ends with the page
 
 
 def test_touch_buttons_are_at_the_top_of_a_768x1024_tablet(
@@ -560,21 +596,10 @@ def test_a_degraded_loop_says_what_to_do_and_overruns_show_a_recent_count(
     """The red health line names the remedy, not only the symptom, and the longer line
     still leaves the controls on a 1280×720 screen; beside the overruns total, how many
     there were in the last 10 s (the total only grows)."""
-    import json
-
     from playwright.sync_api import expect
 
-    def degraded(route: Any) -> None:
-        body = route.fetch().json()
-        body["status"] = "degraded"
-        body["warnings"] = [
-            "control loop at 21.0 Hz, below 27.0 Hz (90% of 30 Hz)",
-            "30% of recent ticks overran their period (more than 10%)",
-        ]
-        route.fulfill(status=200, content_type="application/json", body=json.dumps(body))
-
     page = sized(LAPTOP)
-    page.route("**/api/health", degraded)
+    page.route("**/api/health", _degraded_health)
     browser_login(page, served.url, served.token)
     open_console(page, served.url)
     health = tid(page, "health")

@@ -1,6 +1,6 @@
 // Renders one telemetry message onto the operator page.
 
-import { byTestId, fmt, setData, setText } from "./dom";
+import { byTestId, fmt, setData, setLine, setText } from "./dom";
 import type { WristGauge } from "./gauge";
 import { effectiveTheta, nameClasses } from "./wire";
 import type { AutonomyStateName, TelemetryView } from "./wire";
@@ -94,7 +94,7 @@ export class ConsoleView {
     setData(this.autonomy, "state", m.autonomy);
     setData(this.autonomy, "off", String(autonomyOff));
     setText(this.autonomy, m.estop ? "Stopped" : m.mode === "manual" ? "Off" : AUTONOMY_TEXT[m.autonomy]);
-    setText(this.autonomyDetail, autonomyDetail(m, names));
+    setLine(this.autonomyDetail, autonomyDetail(m, names));
 
     setData(this.gripper, "state", m.gripperClosed ? "closed" : "open");
     const moving = m.gripperClosed !== m.gripperCommandedClosed;

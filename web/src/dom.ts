@@ -10,6 +10,13 @@ export function setText(el: HTMLElement, text: string): void {
   if (el.textContent !== text) el.textContent = text;
 }
 
+/** Text for an element the layout keeps to a fixed number of lines (it clips the rest):
+ *  the whole text is also its tooltip. */
+export function setLine(el: HTMLElement, text: string): void {
+  setText(el, text);
+  if (el.title !== text) el.title = text;
+}
+
 export function setData(el: HTMLElement, key: string, value: string): void {
   if (el.dataset[key] !== value) el.dataset[key] = value;
 }

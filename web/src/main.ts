@@ -5,7 +5,7 @@ import "./common/pages.css";
 import { getHealth, getSettings } from "./api";
 import { CameraView } from "./camera";
 import { ConsoleView, RateMeter } from "./console";
-import { byTestId, setData, setText } from "./dom";
+import { byTestId, setData, setLine, setText } from "./dom";
 import { WristGauge } from "./gauge";
 import { ControlChannel } from "./control_channel";
 import { ManualControl, attachHoldButton, attachKeyboard } from "./keyboard";
@@ -394,7 +394,7 @@ function main(me: Me | null): void {
   manual.onChange((held) => {
     const keys = [...held].sort().join(" ");
     setData(heldEl, "held", keys);
-    setText(heldEl, keys === "" ? "" : `holding: ${keys}`);
+    setLine(heldEl, keys === "" ? "" : `holding: ${keys}`);
     byTestId("btn-left").classList.toggle("pressed", held.has("left"));
     byTestId("btn-right").classList.toggle("pressed", held.has("right"));
   });
@@ -453,7 +453,7 @@ function main(me: Me | null): void {
   const releases = new ReleaseWatch(() => {
     actionLog.add("released", "the server released the arrow key you hold (no heartbeat in time): let go and press it again");
     setData(heldEl, "released", "true");
-    setText(heldEl, "the server released the key: let go and press it again");
+    setLine(heldEl, "released by the server: let go and press it again");
   });
   manual.onChange(() => setData(heldEl, "released", "false"));
   const viser = new ViserFrame();

@@ -3,7 +3,7 @@
 // PUT there (operators, clinicians, admins; observers see the state only).
 
 import { get, request } from "./common/http";
-import { byTestId, setText } from "./dom";
+import { byTestId, setLine, setText } from "./dom";
 import type { RecordingState } from "./generated/protocol";
 
 export class RecordToggle {
@@ -27,7 +27,7 @@ export class RecordToggle {
       this.show(await get<RecordingState>("/api/recording", { redirectOn401: false }));
     } catch (e) {
       this.button.disabled = true;
-      setText(this.status, e instanceof Error ? e.message : String(e));
+      setLine(this.status, e instanceof Error ? e.message : String(e));
     }
   }
 
@@ -35,7 +35,7 @@ export class RecordToggle {
     try {
       this.show(await request<RecordingState>("PUT", "/api/recording", { free_run: on }));
     } catch (e) {
-      setText(this.status, `not changed: ${e instanceof Error ? e.message : String(e)}`);
+      setLine(this.status, `not changed: ${e instanceof Error ? e.message : String(e)}`);
       this.status.classList.add("error");
     }
   }
@@ -45,7 +45,7 @@ export class RecordToggle {
     this.status.classList.remove("error");
     if (!s.available) {
       this.button.disabled = true;
-      setText(this.status, "this server does not record");
+      setLine(this.status, "this server does not record");
       return;
     }
     this.button.disabled = !this.mayChange;
@@ -57,10 +57,10 @@ export class RecordToggle {
     if (!s.recording && error !== null) {
       // a file that could not be made or failed (a full disk): say so, do not look idle
       this.status.classList.add("error");
-      setText(this.status, `NOT RECORDING: ${error}`);
+      setLine(this.status, `NOT RECORDING: ${error}`);
       return;
     }
-    setText(
+    setLine(
       this.status,
       s.recording
         ? `${s.session_id !== null ? `session ${s.session_id}` : "free run"} → ${s.file ?? ""}${s.dropped > 0 ? ` (${s.dropped} dropped)` : ""}`

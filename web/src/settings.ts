@@ -5,7 +5,7 @@
 // operator is editing that control right now.
 
 import { getRuns, getSettings, putRun, putSettings } from "./api";
-import { byTestId, setText } from "./dom";
+import { byTestId, setLine } from "./dom";
 import type { StatusLine } from "./status";
 import { LIMITS, MODEL_NAMES } from "./wire";
 import type { Mode, ModelName, Settings, SettingsUpdate } from "./wire";
@@ -164,10 +164,10 @@ export class SettingsPanel {
   /** The θ the loop uses: the operator's in shared mode, 1 (autonomy off) in manual. */
   private showEffective(): void {
     const manual = this.mode === "manual";
-    setText(
+    setLine(
       this.effective,
       manual
-        ? "manual mode: effective θ = 1, autonomy off (θ below applies in shared mode)"
+        ? "manual mode: effective θ = 1, autonomy off"
         : `shared mode: autonomy acts when p̂ ≥ θ = ${Number(this.number.value).toFixed(3)}`,
     );
     this.effective.dataset["off"] = String(manual);

@@ -3,7 +3,7 @@
 // expires (errors after ERROR_MS, confirmations after INFO_MS) and one that describes a
 // state also clears as soon as that state ends (`until`, checked on every repaint).
 
-import { setData, setText } from "./dom";
+import { setData, setLine } from "./dom";
 
 export const ERROR_MS = 10_000;
 export const INFO_MS = 4_000;
@@ -31,7 +31,7 @@ export class StatusLine {
     const error = opts.error ?? false;
     const same = this.el.textContent === text && this.el.classList.contains("error") === error;
     this.shown = same ? this.shown + 1 : 1;
-    setText(this.el, text);
+    setLine(this.el, text);
     this.el.classList.toggle("error", error);
     setData(this.el, "count", String(this.shown));
     // restart the flash animation (an attribute: the class list stays the state's)
@@ -55,7 +55,7 @@ export class StatusLine {
     this.timer = null;
     this.until = null;
     this.shown = 0;
-    setText(this.el, "");
+    setLine(this.el, "");
     this.el.classList.remove("error");
     delete this.el.dataset["flash"];
     setData(this.el, "count", "0");
