@@ -41,15 +41,14 @@ def test_a_blocked_page_gets_the_newest_tick_not_a_backlog(
         )
         seqs = [int(x) for x in page.evaluate("() => window.__keysProbe.seqs")]
     before, after = seqs[:mark], seqs[mark:]
-    # Messages queued in the browser during the block are consecutive ticks; the first
-    # one sent after the page answered again is the newest and jumps ahead.
-    jump = next((i for i in range(1, len(after)) if after[i] - after[i - 1] > 1), None)
-    assert jump is not None, f"no jump to the newest tick after the block: {after}"
-    stale = jump  # after[0 .. jump-1] waited in the browser while it was blocked
-    assert stale <= 2, f"{stale} stale messages were queued in the browser: {after}"
-    # ... skipping what was published meanwhile (at least half of it: the loop's own
-    # rate under load sets how much that is, 45 ticks at 30 Hz on a quiet machine).
-    assert after[jump] - before[-1] > during // 2, (during, before[-3:], after[:6])
+    # The first message after the block that skips at least half of what the loop
+    # published meanwhile (the loop's own rate under load sets how much that is, 45
+    # ticks at 30 Hz on a quiet machine) is the newest tick, sent once the page
+    # answered again; the ones before it waited in the browser during the block (sent
+    # as the block began, newest-first too, so they need not be consecutive).
+    fresh = next((i for i, x in enumerate(after) if x - before[-1] > during // 2), None)
+    assert fresh is not None, f"no jump to the newest tick after the block: {during}, {after}"
+    assert fresh <= 2, f"{fresh} stale messages were queued in the browser: {during}, {after}"
 
 
 def _published(console: Any) -> int:

@@ -91,9 +91,12 @@ def test_scripted_demo_run_is_recorded_on_every_channel(tmp_path: Path) -> None:
         assert expected[topic] == schema
     assert set(schema_of) == set(expected)  # every channel has messages
     assert counts == Counter(stats.messages)  # everything written is in the file
-    assert counts["/arm"] == counts["/loop"] == stats.ticks > 30
+    # Every tick of the reach lies inside the session, so all of them are in the file
+    # (how many there are depends on how fast this machine ran the loop, not a count).
+    reach_ticks = sum(reaches)
+    assert counts["/arm"] == counts["/loop"] == stats.ticks >= reach_ticks > 0
     assert counts["/tf"] > 0 and counts["/scene"] >= 1
-    assert counts["/camera"] >= counts["/estimate"] > 10
+    assert stats.ticks >= counts["/camera"] >= counts["/estimate"] > 0
     assert counts["/input"] == 3  # keydown, keyup, scripted_run (heartbeats are not kept)
     assert counts["/settings"] == 2  # at the start, θ 0.6
     by_topic: dict[str, list[object]] = {}
