@@ -54,6 +54,14 @@ def _train(args: argparse.Namespace) -> int:
                 f"split {name!r} has frames of undefined targets (label -1); train and "
                 "validate on splits of defined targets only"
             )
+    randomized: tuple[str, ...] = ()
+    if args.camera_randomization:
+        from models.training.corrupted import CAMERA_RANDOMIZATION, camera_randomized
+
+        if extra:
+            raise UserError("--camera-randomization takes image features only, not --extra")
+        train = camera_randomized(train, args.data, args.train_split, backbone, seed=args.seed)
+        randomized = CAMERA_RANDOMIZATION
     names = train.class_names or tuple(f"target{i}" for i in range(int(train.targets.max()) + 1))
     cfg = TrainConfig(
         model=args.model,
@@ -87,6 +95,7 @@ def _train(args: argparse.Namespace) -> int:
             "data": str(args.data),
             "train_split": args.train_split,
             "val_split": args.val_split,
+            "camera_randomization": list(randomized),
         },
     )
     # The validation split scored the way the recognizer runs (T MC samples).
@@ -161,6 +170,8 @@ def _register_train(sub: Any) -> None:
             "  grasp train --model bmlp --data data/tiny --out runs/bmlp\n"
             "  grasp train --model bgru --data data/quick --out runs/bgru --epochs 50 --seed 1\n"
             "  grasp train --model bmlp --data data/quick --out runs/bmlp-vel --extra velocity\n"
+            "  grasp train --model bmlp --data data/paper --train-split grtj_train \\\n"
+            "      --val-split grtj_val --out runs/bmlp-camera --camera-randomization\n"
         ),
     )
     p.add_argument("--model", choices=HEAD_KINDS, required=True, help="head kind")
@@ -181,6 +192,13 @@ def _register_train(sub: Any) -> None:
         action="append",
         choices=EXTRA_INPUTS,
         help="extra input appended to the image features (repeatable)",
+    )
+    p.add_argument(
+        "--camera-randomization",
+        action="store_true",
+        help="also train on a camera-randomised copy of every training frame (one of "
+        "JPEG, Gaussian noise, white balance, exposure, motion blur or low resolution "
+        "per frame, severity 1-5; the benchmark's other corruptions stay unseen)",
     )
     p.add_argument("--backbone", type=Path, default=None, help="backbone checkpoint")
     p.add_argument("--input-size", type=int, default=None, help="backbone input size")

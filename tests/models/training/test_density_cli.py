@@ -44,6 +44,47 @@ def test_corrupted_calibration_and_density_gate_on_a_tiny_dataset(
     assert np.array_equal(again, xc) and np.array_equal(draw.corruption, draw2.corruption)
     assert ((draw.severity >= 1) & (draw.severity <= 5)).all()
 
+    # Camera randomisation of the training frames: a second, corrupted copy of every
+    # training frame, drawn from the camera pool only and in its own seed space.
+    from models.training.corrupted import CAMERA_RANDOMIZATION, draw_corruptions
+    from sim.corruptions import CORRUPTIONS
+
+    rand = tmp_path / "run-camera"
+    argv_r = ["train", "--model", "bmlp", "--data", str(data), "--out", str(rand)]
+    assert main([*argv_r, "--epochs", "2", "--T", "5", "--input-size", "64"]) == 0
+    n_train = len(load_split(data, "train").frames)
+    config = json.loads((rand / "config.json").read_text())
+    assert config["train"]["camera_randomization"] == []
+    assert (
+        main(
+            [
+                *argv_r,
+                "--epochs",
+                "2",
+                "--T",
+                "5",
+                "--input-size",
+                "64",
+                "--overwrite",
+                "--camera-randomization",
+            ]
+        )
+        == 0
+    )
+    config = json.loads((rand / "config.json").read_text())
+    assert config["train"]["camera_randomization"] == list(CAMERA_RANDOMIZATION)
+    assert json.loads((rand / "metrics.json").read_text())["frames"]["train"] == 2 * n_train
+    assert (data / "features" / bb.id / "train.camera-seed0.npy").is_file()
+    ids = np.arange(400)
+    pool = {CORRUPTIONS.index(c) for c in CAMERA_RANDOMIZATION}
+    camera = draw_corruptions(
+        ids, seed=0, split="train", names=CAMERA_RANDOMIZATION, space="randomization"
+    )
+    assert set(camera.corruption.tolist()) == pool  # every one drawn, no other
+    calib = draw_corruptions(ids, seed=0, split="train", names=CAMERA_RANDOMIZATION)
+    assert not np.array_equal(camera.severity, calib.severity)  # another seed space
+    assert main([*argv_r, "--overwrite", "--camera-randomization", "--extra", "velocity"]) == 2
+
     dens = ["density", "--run", str(run), "--data", str(data), "--train-split", "train"]
     dens += ["--val-split", "val", "--every", "2", "--T", "5", "--no-progress"]
     assert main(dens) == 0
