@@ -79,9 +79,14 @@ def _run(args: argparse.Namespace) -> int:
     val_split = args.val_split or config.train.get("val_split") or "val"
     backbone = Backbone.load(input_size=config.input_size)
     progress = not args.no_progress
-    x, t, _ = subsampled_features(
-        args.data, train_split, backbone, every=args.every, progress=progress
-    )
+    # a run trained on several splits (grasp train --train-split a,b): the gate sees them all
+    got = [
+        subsampled_features(args.data, name, backbone, every=args.every, progress=progress)
+        for name in train_split.split(",")
+        if name
+    ]
+    x = np.concatenate([g[0] for g in got])
+    t = np.concatenate([g[1] for g in got])
     rec = load_recognizer(args.run, backbone=backbone, T=args.T or config.T, seed=args.seed)
     fs = load_feature_set(args.data, val_split, backbone=backbone, progress=progress)
     ev = rec.evaluate_split(fs, progress=progress)

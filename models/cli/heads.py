@@ -37,7 +37,7 @@ def _check_data(root: Path) -> None:
 def _train(args: argparse.Namespace) -> int:
     from core.atomic import atomic_dir, prepare_output_dir
     from models.inference.checkpoint import RunConfig, save_run
-    from models.inference.feature_set import load_feature_set
+    from models.inference.feature_set import concat_feature_sets, load_feature_set
     from models.inference.recognizer import BayesianRecognizer
     from models.training.train import TrainConfig, train_head
 
@@ -46,22 +46,33 @@ def _train(args: argparse.Namespace) -> int:
     extra = tuple(dict.fromkeys(args.extra or ()))
     backbone = _load_backbone(args.backbone, args.input_size)
     t0 = time.perf_counter()
-    train = load_feature_set(args.data, args.train_split, backbone=backbone, extra=extra)
-    val = load_feature_set(args.data, args.val_split, backbone=backbone, extra=extra)
-    for name, fs in ((args.train_split, train), (args.val_split, val)):
+    train_splits = [s for s in args.train_split.split(",") if s]
+    if not train_splits:
+        raise UserError("--train-split names no split")
+    if args.val_split in train_splits:
+        raise UserError(f"--val-split {args.val_split} is also a training split")
+    if args.camera_randomization and extra:
+        raise UserError("--camera-randomization takes image features only, not --extra")
+    parts = []
+    for name in [*train_splits, args.val_split]:
+        fs = load_feature_set(args.data, name, backbone=backbone, extra=extra)
         if (fs.targets < 0).any():
             raise UserError(
                 f"split {name!r} has frames of undefined targets (label -1); train and "
                 "validate on splits of defined targets only"
             )
+        parts.append(fs)
+    *trains, val = parts
     randomized: tuple[str, ...] = ()
     if args.camera_randomization:
         from models.training.corrupted import CAMERA_RANDOMIZATION, camera_randomized
 
-        if extra:
-            raise UserError("--camera-randomization takes image features only, not --extra")
-        train = camera_randomized(train, args.data, args.train_split, backbone, seed=args.seed)
+        trains = [
+            camera_randomized(fs, args.data, name, backbone, seed=args.seed)
+            for fs, name in zip(trains, train_splits, strict=True)
+        ]
         randomized = CAMERA_RANDOMIZATION
+    train = trains[0] if len(trains) == 1 else concat_feature_sets(trains)
     names = train.class_names or tuple(f"target{i}" for i in range(int(train.targets.max()) + 1))
     cfg = TrainConfig(
         model=args.model,
@@ -185,7 +196,11 @@ def _register_train(sub: Any) -> None:
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate")
     add_seed(p, help="training and MC-mask seed")
     p.add_argument("--T", type=positive_int, default=100, help="MC-dropout samples at inference")
-    p.add_argument("--train-split", default="train", help="split to train on")
+    p.add_argument(
+        "--train-split",
+        default="train",
+        help="split to train on (comma-separated: several, joined)",
+    )
     p.add_argument("--val-split", default="val", help="split for early stopping")
     p.add_argument(
         "--extra",

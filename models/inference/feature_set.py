@@ -67,6 +67,30 @@ class FeatureSet:
         )
 
 
+def concat_feature_sets(sets: list[FeatureSet]) -> FeatureSet:
+    """One set of the frames and trials of ``sets``, in order (the same inputs and
+    classes; evident flags kept only when every set has them)."""
+    if not sets:
+        raise ValueError("no feature sets to join")
+    first = sets[0]
+    for fs in sets[1:]:
+        if fs.dim != first.dim or fs.extra_names != first.extra_names:
+            raise ValueError(f"feature sets differ: {fs.dim} vs {first.dim} inputs")
+        if fs.class_names and first.class_names and fs.class_names != first.class_names:
+            raise ValueError(f"feature sets name other classes: {fs.class_names}")
+    offsets = np.cumsum([0, *(len(fs) for fs in sets)])
+    evident = [fs.evident for fs in sets]
+    return FeatureSet(
+        feats=np.concatenate([fs.feats for fs in sets], axis=0),
+        targets=np.concatenate([fs.targets for fs in sets]),
+        trials=[t + int(o) for fs, o in zip(sets, offsets, strict=False) for t in fs.trials],
+        evident=None if any(e is None for e in evident) else np.concatenate(evident),
+        class_names=first.class_names,
+        extra_names=first.extra_names,
+        extra_dim=first.extra_dim,
+    )
+
+
 # --- loading splits -------------------------------------------------------------------
 
 

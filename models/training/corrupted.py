@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from models.inference.feature_set import FeatureSet
+from models.inference.feature_set import FeatureSet, concat_feature_sets
 
 __all__ = [
     "CAMERA_RANDOMIZATION",
@@ -204,11 +204,11 @@ def camera_randomized(
         raise ValueError(
             f"randomised features {xc.shape} do not match the split's {fs.feats.shape}"
         )
-    n = len(fs)
-    return FeatureSet(
-        feats=np.concatenate([fs.feats, xc], axis=0),
-        targets=np.concatenate([fs.targets, fs.targets]),
-        trials=[*fs.trials, *(t + n for t in fs.trials)],
-        evident=None if fs.evident is None else np.concatenate([fs.evident, fs.evident]),
+    copy = FeatureSet(
+        feats=xc,
+        targets=fs.targets,
+        trials=fs.trials,
+        evident=fs.evident,
         class_names=fs.class_names,
     )
+    return concat_feature_sets([fs, copy])

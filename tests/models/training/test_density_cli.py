@@ -84,6 +84,7 @@ def test_corrupted_calibration_and_density_gate_on_a_tiny_dataset(
     calib = draw_corruptions(ids, seed=0, split="train", names=CAMERA_RANDOMIZATION)
     assert not np.array_equal(camera.severity, calib.severity)  # another seed space
     assert main([*argv_r, "--overwrite", "--camera-randomization", "--extra", "velocity"]) == 2
+    assert main([*argv_r, "--overwrite", "--train-split", "train,val", "--val-split", "val"]) == 2
 
     dens = ["density", "--run", str(run), "--data", str(data), "--train-split", "train"]
     dens += ["--val-split", "val", "--every", "2", "--T", "5", "--no-progress"]
