@@ -96,11 +96,12 @@ demo: setup
 	$(BIN)/grasp demo
 
 # Retrain the shipped recognizers (models/checkpoints/{bmlp,bgru}) from scratch with the
-# shipped backbone (EfficientNet-Lite0, ImageNet weights) at SHIP_SIZE, on the GrTj
-# training and validation splits of the paper preset's dataset (the one
-# `grasp experiment --preset paper` renders: 224 px, seed 0), fits their calibration
-# networks and feature-density gates; prints the test table of
-# models/checkpoints/MODEL_CARD.md.
+# shipped backbone (EfficientNet-Lite0, ImageNet weights) at SHIP_SIZE, on the paper
+# preset's dataset (the one `grasp experiment --preset paper` renders: 224 px, seed 0):
+# BGRU on the GrTj training split, BMLP on it and the SyTj `val` reaches with camera
+# randomisation (models/checkpoints/MODEL_CARD.md); early stopping on grtj_val. Fits
+# their calibration networks and feature-density gates; prints the test table of the
+# model card.
 SHIP_DATA := data/paper
 SHIP_SIZE := 160
 SHIP_SPLITS := train,val,clean,ufbg,grtj_train,grtj_val,grtj_clean
@@ -108,7 +109,9 @@ checkpoints: venv
 	$(BIN)/grasp sim dataset --preset paper --seed 0 --workers 2 \
 	  --splits $(SHIP_SPLITS) --out $(SHIP_DATA)
 	for m in bmlp bgru; do \
-	  $(BIN)/grasp train --model $$m --data $(SHIP_DATA) --train-split grtj_train \
+	  case $$m in bmlp) train="grtj_train,val --camera-randomization";; \
+	    *) train=grtj_train;; esac; \
+	  $(BIN)/grasp train --model $$m --data $(SHIP_DATA) --train-split $$train \
 	    --val-split grtj_val --seed 0 --input-size $(SHIP_SIZE) \
 	    --out models/checkpoints/$$m --overwrite && \
 	  $(BIN)/grasp calibrate --run models/checkpoints/$$m --data $(SHIP_DATA) --split grtj_val && \
