@@ -79,12 +79,12 @@ def concat_feature_sets(sets: list[FeatureSet]) -> FeatureSet:
         if fs.class_names and first.class_names and fs.class_names != first.class_names:
             raise ValueError(f"feature sets name other classes: {fs.class_names}")
     offsets = np.cumsum([0, *(len(fs) for fs in sets)])
-    evident = [fs.evident for fs in sets]
+    flags = [fs.evident for fs in sets if fs.evident is not None]
     return FeatureSet(
         feats=np.concatenate([fs.feats for fs in sets], axis=0),
         targets=np.concatenate([fs.targets for fs in sets]),
         trials=[t + int(o) for fs, o in zip(sets, offsets, strict=False) for t in fs.trials],
-        evident=None if any(e is None for e in evident) else np.concatenate(evident),
+        evident=np.concatenate(flags) if len(flags) == len(sets) else None,
         class_names=first.class_names,
         extra_names=first.extra_names,
         extra_dim=first.extra_dim,

@@ -105,46 +105,12 @@ def test_only_the_lease_holder_controls_and_handover_moves_it(serve) -> None:  #
     op2 = bearer(login_token(s.auth, "op2"))
 
     async def main() -> None:
-        async with (
-            connect(f"{s.ws}/ws/control", additional_headers=s.headers) as ctl1,
-            connect(f"{s.ws}/ws/control", additional_headers=op2) as ctl2,
-        ):
-            # The first controller took the free lease on connecting.
+        async with connect(f"{s.ws}/ws/control", additional_headers=s.headers) as ctl1:
+            # The first controller took the free lease on connecting; its first ack says
+            # so before the second one connects (the server's two handlers would race).
             assert (await _send(ctl1, {"type": "heartbeat"})).ok
-            refused = await _send(ctl2, {"type": "keydown", "key": "left"})
-            assert not refused.ok and "op holds the control lease" in (refused.error or "")
-            assert s.console.unit.held_keys == frozenset()
-
-            r = httpx.post(f"{s.url}/api/lease/request", headers=op2)
-            assert r.json() == {
-                "holder": "op",
-                "since": r.json()["since"],
-                "pending": "op2",
-                "you_hold": False,
-                "note": None,
-            }
-            # op2 cannot hand it to itself; the holder hands it over.
-            assert (
-                httpx.post(f"{s.url}/api/lease/handover", headers=op2, json={}).status_code == 403
-            )
-            assert (await _send(ctl1, {"type": "keydown", "key": "right"})).ok
-            r = s.http.post(f"{s.url}/api/lease/handover", json={})
-            assert r.status_code == 200 and r.json()["holder"] == "op2"
-            refused = await _send(ctl1, {"type": "heartbeat"})
-            assert not refused.ok and "op2 holds" in (refused.error or "")
-            assert (await _send(ctl2, {"type": "keydown", "key": "left"})).ok
-            # The lease change released the key op was holding (only op2's left is held).
-            # The unit sees inputs on the loop thread: wait for it through the telemetry.
-            async with connect(f"{s.ws}/ws/telemetry", additional_headers=op2) as tel:
-                for _ in range(300):
-                    await tel.recv()
-                    if s.console.unit.held_keys == frozenset({"left"}):
-                        break
-                assert s.console.unit.held_keys == frozenset({"left"})
-
-            r = httpx.post(f"{s.url}/api/lease/release", headers=op2)
-            assert r.json()["holder"] is None
-            assert not (await _send(ctl2, {"type": "heartbeat"})).ok
+            async with connect(f"{s.ws}/ws/control", additional_headers=op2) as ctl2:
+                await _lease_holder_and_handover(s, ctl1, ctl2, op2)
 
     asyncio.run(main())
     acts = _actions(s)
@@ -153,6 +119,43 @@ def test_only_the_lease_holder_controls_and_handover_moves_it(serve) -> None:  #
         assert a in acts
     handover = s.auth.audit.entries(action="lease.handover")[0]
     assert handover.username == "op" and handover.detail == {"holder": "op2", "pending": None}
+
+
+async def _lease_holder_and_handover(s: Any, ctl1: Any, ctl2: Any, op2: dict[str, str]) -> None:
+    """op holds the lease: op2 is refused, asks, gets it handed over; the handover
+    releases op's key; op2 releases the lease."""
+    refused = await _send(ctl2, {"type": "keydown", "key": "left"})
+    assert not refused.ok and "op holds the control lease" in (refused.error or "")
+    assert s.console.unit.held_keys == frozenset()
+
+    r = httpx.post(f"{s.url}/api/lease/request", headers=op2)
+    assert r.json() == {
+        "holder": "op",
+        "since": r.json()["since"],
+        "pending": "op2",
+        "you_hold": False,
+        "note": None,
+    }
+    # op2 cannot hand it to itself; the holder hands it over.
+    assert httpx.post(f"{s.url}/api/lease/handover", headers=op2, json={}).status_code == 403
+    assert (await _send(ctl1, {"type": "keydown", "key": "right"})).ok
+    r = s.http.post(f"{s.url}/api/lease/handover", json={})
+    assert r.status_code == 200 and r.json()["holder"] == "op2"
+    refused = await _send(ctl1, {"type": "heartbeat"})
+    assert not refused.ok and "op2 holds" in (refused.error or "")
+    assert (await _send(ctl2, {"type": "keydown", "key": "left"})).ok
+    # The lease change released the key op was holding (only op2's left is held).
+    # The unit sees inputs on the loop thread: wait for it through the telemetry.
+    async with connect(f"{s.ws}/ws/telemetry", additional_headers=op2) as tel:
+        for _ in range(300):
+            await tel.recv()
+            if s.console.unit.held_keys == frozenset({"left"}):
+                break
+        assert s.console.unit.held_keys == frozenset({"left"})
+
+    r = httpx.post(f"{s.url}/api/lease/release", headers=op2)
+    assert r.json()["holder"] is None
+    assert not (await _send(ctl2, {"type": "heartbeat"})).ok
 
 
 def test_admin_can_hand_the_lease_to_anyone_who_may_control(serve) -> None:  # type: ignore[no-untyped-def]
