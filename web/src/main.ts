@@ -194,7 +194,7 @@ class ViserFrame {
       );
     }
     this.apply();
-    if (!this.hiddenByOperator) this.load();
+    this.load(); // not while the operator keeps the view hidden (load checks)
   }
 
   /** Point the frame at the view (with the current preset); `again`: even when it
