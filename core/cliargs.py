@@ -53,6 +53,11 @@ class Commands:
         return self._groups[name]
 
 
+def comma_list(text: str) -> tuple[str, ...]:
+    """The names of a comma-separated list (``"a, b,"`` → ``("a", "b")``)."""
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
 def positive_int(v: str) -> int:
     """argparse type: an integer ≥ 1."""
     try:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from core.cliargs import HelpFormatter, add_seed, positive_int
+from core.cliargs import HelpFormatter, add_seed, comma_list, positive_int
 from core.errors import UserError
 
 
@@ -82,8 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     # a run trained on several splits (grasp train --train-split a,b): the gate sees them all
     got = [
         subsampled_features(args.data, name, backbone, every=args.every, progress=progress)
-        for name in train_split.split(",")
-        if name
+        for name in comma_list(train_split)
     ]
     x = np.concatenate([g[0] for g in got])
     t = np.concatenate([g[1] for g in got])

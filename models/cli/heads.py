@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from core.cliargs import HelpFormatter, add_seed, positive_int
+from core.cliargs import HelpFormatter, add_seed, comma_list, positive_int
 from core.errors import UserError
 from models.catalog import EXTRA_INPUTS, HEAD_KINDS
 
@@ -46,7 +46,7 @@ def _train(args: argparse.Namespace) -> int:
     extra = tuple(dict.fromkeys(args.extra or ()))
     backbone = _load_backbone(args.backbone, args.input_size)
     t0 = time.perf_counter()
-    train_splits = [s for s in args.train_split.split(",") if s]
+    train_splits = comma_list(args.train_split)
     if not train_splits:
         raise UserError("--train-split names no split")
     if args.val_split in train_splits:

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from core.cliargs import HelpFormatter, add_seed, positive_int
+from core.cliargs import HelpFormatter, add_seed, comma_list, positive_int
 from core.errors import UserError
 
 
@@ -92,13 +92,9 @@ def _non_negative(v: str) -> int:
     return n
 
 
-def _names(text: str) -> tuple[str, ...]:
-    return tuple(s.strip() for s in text.split(",") if s.strip())
-
-
 def _severities(text: str) -> tuple[int, ...]:
     try:
-        return tuple(int(s) for s in _names(text))
+        return tuple(int(s) for s in comma_list(text))
     except ValueError:
         raise UserError(
             f"--severities must be integers from 1 to 5, e.g. 4,5; got {text!r}"
@@ -122,10 +118,10 @@ def _run(args: argparse.Namespace) -> int:
         raise UserError(f"--out {out} exists and is not a folder; choose another")
     kwargs: dict[str, Any] = {}
     if args.corruptions is not None:
-        kwargs["corruptions"] = _names(args.corruptions)
+        kwargs["corruptions"] = comma_list(args.corruptions)
     cfg = RobustnessConfig(
         severities=_severities(args.severities),
-        sets=_names(args.sets),
+        sets=comma_list(args.sets),
         trials=args.trials or None,
         seed=args.seed,
         T=args.T,

@@ -62,12 +62,21 @@ class CorruptionDraw:
     severity: np.ndarray
 
 
-SPACES = ("calibration", "randomization")
+#: Per seed space: the corruptions it draws from (None: all) and its cache file's stem.
+SPACES: dict[str, tuple[tuple[str, ...] | None, str]] = {
+    "calibration": (None, "corrupted"),
+    "randomization": (CAMERA_RANDOMIZATION, "camera"),
+}
+
+
+def _space(space: str) -> tuple[tuple[str, ...] | None, str]:
+    if space not in SPACES:
+        raise ValueError(f"unknown seed space {space!r}; choose from {tuple(SPACES)}")
+    return SPACES[space]
 
 
 def _key(seed: int, split: str, space: str = "calibration") -> tuple[int, int]:
-    if space not in SPACES:
-        raise ValueError(f"unknown seed space {space!r}; choose from {SPACES}")
+    _space(space)
     return int(seed), zlib.crc32(f"{space}:{split}".encode())
 
 
@@ -156,7 +165,7 @@ def corrupted_features(
     root = Path(dataset_root)
     sp = load_split(root, split)
     ids = np.asarray(sp.labels["frame"]).astype(np.int64)
-    names = CAMERA_RANDOMIZATION if space == "randomization" else None
+    names, stem = _space(space)
     draw = draw_corruptions(ids, seed=seed, split=split, names=names, space=space)
     key: dict[str, Any] = {
         "version": 1,
@@ -185,7 +194,6 @@ def corrupted_features(
             return np.zeros((0, backbone.feature_dim), np.float32)
         return np.concatenate(feats, axis=0)
 
-    stem = "camera" if space == "randomization" else "corrupted"
     npy = root / FEATURES_DIR / str(backbone.id) / f"{split}.{stem}-seed{seed}.npy"
     return cached_features(npy, key, int(ids.size), compute), draw
 
